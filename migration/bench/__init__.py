@@ -1,0 +1,1 @@
+"""Benchmarks, run by hand: ``python -m migration.bench {lbm,train} [--json FILE]``."""

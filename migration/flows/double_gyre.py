@@ -1,0 +1,46 @@
+"""The unsteady double-gyre flow (Shadden, Lekien & Marsden 2005; paper eqs. 6-8)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from migration.flows.base import Flow
+
+
+class DoubleGyre(Flow):
+    """Analytic, divergence-free double gyre on ``[0, 2] x [0, 1]``.
+
+    Stream function (paper eq. 6): ``psi = A sin(pi f(x, t)) sin(pi y)`` with
+    ``f = a(t) x^2 + b(t) x``, ``a = eps sin(omega t)``, ``b = 1 - 2 eps sin(omega t)`` (eq. 8).
+    Velocity ``u = -dpsi/dy``, ``v = dpsi/dx``. The paper's printed eq. 7b drops ``df/dx`` and
+    has the wrong sign; the stream-function form used here is divergence-free and has no
+    normal velocity on the boundary.
+    """
+
+    length = 2.0
+    height = 1.0
+
+    def __init__(self, A: float = 0.1, eps: float = 0.25, omega: float = 2 * math.pi / 10):
+        super().__init__()
+        self.A = A
+        self.eps = eps
+        self.omega = omega
+
+    @property
+    def max_speed(self) -> float:
+        # |u| <= pi A and |v| <= pi A max|df/dx| with df/dx = 2 a x + b in [1 - 2 eps, 1 + 2 eps].
+        return math.pi * self.A * math.hypot(1.0, 1.0 + 2.0 * abs(self.eps))
+
+    def velocity(self, pos: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        x, y = pos.unbind(-1)
+        s = self.eps * torch.sin(self.omega * t)  # [N]
+        f = s * x * x + (1.0 - 2.0 * s) * x  # eq. 8, [N]
+        df_dx = 2.0 * s * x + (1.0 - 2.0 * s)
+        u = -math.pi * self.A * torch.sin(math.pi * f) * torch.cos(math.pi * y)  # eq. 7a
+        v = math.pi * self.A * torch.cos(math.pi * f) * torch.sin(math.pi * y) * df_dx
+        return torch.stack((u, v), dim=-1)
+
+    def extra_repr(self) -> str:
+        return f"A={self.A}, eps={self.eps}, omega={self.omega:.4f}"
