@@ -1,0 +1,14 @@
+# SAC tuned for wall-clock on a 2-core CPU (see README, "Choices")
+defaults:
+  - sac_schema
+
+name: sac
+hidden_sizes: [64, 64]
+lr: 3.0e-4
+gamma: 0.99
+tau: 0.005
+batch_size: 256
+buffer_size: 1000000
+alpha_init: 1.0
+target_entropy: -2.0
+updates_per_frame: 0.0625

@@ -1,0 +1,21 @@
+# python -m migration.train [overrides]; schema: migration/config.py (TrainConfig)
+defaults:
+  - train_schema
+  - flow: double_gyre
+  - agent: sac
+  - _self_
+
+seed: 0
+device: cpu
+
+hydra:
+  run:
+    dir: outputs/train/${flow.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: outputs/multirun/${flow.name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  job:
+    config:
+      override_dirname:
+        kv_sep: "="
+        item_sep: ","

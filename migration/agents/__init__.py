@@ -1,0 +1,1 @@
+"""Agents: the SAC actor and critics, and the naive straight-line agent."""

@@ -1,0 +1,86 @@
+"""Soft Actor-Critic from TorchRL's parts: a tanh-Gaussian actor, twin Q networks, SACLoss."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from tensordict.nn import NormalParamExtractor, TensorDictModule
+from torch import nn
+from torchrl.data import TensorSpec
+from torchrl.envs.utils import ExplorationType
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.objectives import SACLoss, SoftUpdate
+
+
+def make_actor(observation_size: int, action_spec: TensorSpec, hidden_sizes: list[int]):
+    """Policy ``observation [N, D] -> action [N, A]`` in [-1, 1] through a tanh-Gaussian."""
+    action_size = action_spec.shape[-1]
+    net = nn.Sequential(
+        MLP(
+            in_features=observation_size,
+            out_features=2 * action_size,
+            num_cells=list(hidden_sizes),
+            activation_class=nn.ReLU,
+        ),
+        NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
+    )
+    module = TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"])
+    return ProbabilisticActor(
+        module,
+        in_keys=["loc", "scale"],
+        spec=action_spec,
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        default_interaction_type=ExplorationType.RANDOM,
+        return_log_prob=False,
+    )
+
+
+def make_qvalue(observation_size: int, action_size: int, hidden_sizes: list[int]):
+    """Critic ``(observation [N, D], action [N, A]) -> state_action_value [N, 1]``."""
+    net = MLP(
+        in_features=observation_size + action_size,
+        out_features=1,
+        num_cells=list(hidden_sizes),
+        activation_class=nn.ReLU,
+    )
+    return ValueOperator(net, in_keys=["action", "observation"])
+
+
+def make_loss(actor, qvalue, cfg: Any) -> tuple[SACLoss, SoftUpdate]:
+    """SACLoss with two Q networks and automatic entropy tuning, and its target updater."""
+    loss = SACLoss(
+        actor_network=actor,
+        qvalue_network=qvalue,
+        num_qvalue_nets=2,
+        loss_function="l2",
+        alpha_init=cfg.alpha_init,
+        target_entropy=cfg.target_entropy,
+        delay_qvalue=True,
+    )
+    loss.make_value_estimator(gamma=cfg.gamma)
+    return loss, SoftUpdate(loss, tau=cfg.tau)
+
+
+def make_optimizers(loss: SACLoss, lr: float) -> dict[str, torch.optim.Optimizer]:
+    """One Adam each for the actor, the critics and the entropy coefficient."""
+    return {
+        "actor": torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=lr),
+        "qvalue": torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=lr),
+        "alpha": torch.optim.Adam([loss.log_alpha], lr=lr),
+    }
+
+
+def sac_update(
+    loss: SACLoss, optimizers: dict[str, torch.optim.Optimizer], batch
+) -> dict[str, torch.Tensor]:
+    """One gradient step of actor, critics and alpha on a replay batch; returns the losses."""
+    out = loss(batch)
+    total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+    for optimizer in optimizers.values():
+        optimizer.zero_grad(set_to_none=True)
+    total.backward()
+    for optimizer in optimizers.values():
+        optimizer.step()
+    return out.select("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy").detach()

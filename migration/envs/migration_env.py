@@ -1,0 +1,232 @@
+"""A batch of N self-propelled agents migrating through a flow (paper Sec. II).
+
+Kinematics: ``u_agent = u_fluid + u_propel`` and ``x <- x + dt * u_agent`` (explicit Euler).
+Reward (paper eqs. 2-5): ``r = r_s + r_e + r_h`` with ``e_basic = e_max = 1/2 |u_propel|^2_max``.
+The environment knows nothing of training: it only turns actions into motion, energy and reward.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from migration.flows.base import Flow
+
+# Outcome codes of a finished episode, stored in the "outcome" entry (int64, shape [N, 1]).
+RUNNING, ARRIVED, LEFT_DOMAIN, TIMED_OUT = 0, 1, 2, 3
+OUTCOME_NAMES = {RUNNING: "running", ARRIVED: "arrived", LEFT_DOMAIN: "left", TIMED_OUT: "timeout"}
+
+
+@dataclass
+class TaskParams:
+    """What the agent must do and how it is rewarded; every coefficient of eqs. 3-5."""
+
+    start: tuple[float, float] = (2.0, 1.0)  # release point (paper: top-right corner)
+    goal: tuple[float, float] = (0.25, 0.8)  # destination
+    propel_max: float = 0.1  # bound on each component of u_propel
+    dt: float = 0.1  # time step, flow time units
+    t_max: float = 20.0  # episode time limit (eq. 5)
+    time_bonus: float = 1.0  # epsilon of eq. 5: arrival reward = time_bonus * (t_max - t)
+    arrival_radius: float = 0.05  # delta_0 of eq. 5
+    out_of_domain_reward: float = -10.0  # r_s when the agent leaves the domain (eq. 3)
+    timeout_reward: float = -5.0  # r_h when t >= t_max (eq. 5)
+    random_start_fraction: float = 0.0  # share of resets released uniformly over the domain
+    observe_goal: bool = True  # append the normalised vector to the goal to the observation
+
+    @property
+    def e_max(self) -> float:
+        """``e_basic = e_max = 1/2 |u_propel|^2_max`` with both components at the bound."""
+        return 0.5 * 2 * self.propel_max**2
+
+
+class MigrationEnv(EnvBase):
+    """N agents in one flow, stepped as one tensor operation; ``batch_size = [N]``.
+
+    Tensordict entries (all float32 unless noted, leading dim N):
+
+    - ``observation`` ``[N, D]``: position scaled to [-1, 1], fluid velocity at the agent over
+      the flow's maximum speed, time scaled to [-1, 1] over ``t_max``, and (``observe_goal``) the
+      vector to the goal over the domain size; D = 5 (7 with the goal).
+    - ``position`` ``[N, 2]``, ``time`` ``[N, 1]``: the state.
+    - ``fluid_velocity``, ``propel_velocity`` ``[N, 2]``: at the agent, for the last step.
+    - ``E_propel``, ``E_total`` ``[N, 1]``: ``int 1/2|u_propel|^2 dt`` and ``int 1/2|u_agent|^2 dt``.
+    - ``released_at_start`` bool ``[N, 1]``: the episode began at ``task.start`` (not a random
+      release point).
+    - ``outcome`` int64 ``[N, 1]``: RUNNING, ARRIVED, LEFT_DOMAIN or TIMED_OUT.
+    - ``action`` ``[N, 2]`` in [-1, 1]: ``u_propel = propel_max * action``.
+    - ``reward`` ``[N, 1]``; ``terminated`` (arrived or left), ``truncated`` (t >= t_max), ``done``.
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        flow: Flow,
+        task: TaskParams,
+        num_agents: int,
+        device: str | torch.device = "cpu",
+        seed: int | None = None,
+    ):
+        super().__init__(device=device, batch_size=torch.Size([num_agents]))
+        self.flow = flow.to(self.device)
+        self.task = task
+        self.num_agents = num_agents
+        self.domain = torch.tensor([flow.length, flow.height], device=self.device)  # [2]
+        self.start = torch.tensor(task.start, device=self.device)  # [2]
+        self.goal = torch.tensor(task.goal, device=self.device)  # [2]
+        self.observation_size = 7 if task.observe_goal else 5
+        self._make_specs()
+        self.generator = torch.Generator(device=self.device)
+        self.set_seed(0 if seed is None else seed)
+
+    # ----------------------------------------------------------------------------- specs
+    def _make_specs(self) -> None:
+        n = self.batch_size
+        vec2 = Unbounded(shape=(*n, 2), device=self.device)
+        scalar = Unbounded(shape=(*n, 1), device=self.device)
+        self.observation_spec = Composite(
+            observation=Unbounded(shape=(*n, self.observation_size), device=self.device),
+            position=vec2.clone(),
+            time=scalar.clone(),
+            fluid_velocity=vec2.clone(),
+            propel_velocity=vec2.clone(),
+            E_propel=scalar.clone(),
+            E_total=scalar.clone(),
+            released_at_start=Unbounded(shape=(*n, 1), dtype=torch.bool, device=self.device),
+            outcome=Unbounded(shape=(*n, 1), dtype=torch.int64, device=self.device),
+            shape=n,
+            device=self.device,
+        )
+        self.action_spec = Bounded(low=-1.0, high=1.0, shape=(*n, 2), device=self.device)
+        self.reward_spec = Unbounded(shape=(*n, 1), device=self.device)
+        flag = Unbounded(shape=(*n, 1), dtype=torch.bool, device=self.device)
+        self.done_spec = Composite(
+            done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=n
+        )
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.generator.manual_seed(0 if seed is None else int(seed))
+
+    # ----------------------------------------------------------------------------- physics
+    def _observe(self, pos: torch.Tensor, t: torch.Tensor, u_fluid: torch.Tensor) -> torch.Tensor:
+        """Normalised observation ``[N, D]`` from position ``[N, 2]``, time ``[N, 1]``, u ``[N, 2]``."""
+        parts = [
+            2.0 * pos / self.domain - 1.0,
+            u_fluid / self.flow.max_speed,
+            2.0 * t / self.task.t_max - 1.0,
+        ]
+        if self.task.observe_goal:
+            parts.append((self.goal - pos) / self.domain)
+        return torch.cat(parts, dim=-1)
+
+    def _release_points(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Release positions ``[N, 2]`` and whether each is the task's start ``[N, 1]``."""
+        n = self.num_agents
+        uniform = torch.rand(n, 2, generator=self.generator, device=self.device) * self.domain
+        draw = torch.rand(n, 1, generator=self.generator, device=self.device)
+        at_start = draw >= self.task.random_start_fraction
+        return torch.where(at_start, self.start, uniform), at_start
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        # Fresh states for all N agents; EnvBase merges them in only where "_reset" is set,
+        # so a partial reset leaves the other agents untouched.
+        pos, at_start = self._release_points()
+        t = torch.zeros(self.num_agents, 1, device=self.device)
+        u_fluid = self.flow.velocity(pos, t.squeeze(-1))
+        zeros1 = torch.zeros_like(t)
+        return TensorDict(
+            observation=self._observe(pos, t, u_fluid),
+            position=pos,
+            time=t,
+            fluid_velocity=u_fluid,
+            propel_velocity=torch.zeros_like(pos),
+            E_propel=zeros1,
+            E_total=zeros1.clone(),
+            released_at_start=at_start,
+            outcome=torch.full_like(t, RUNNING, dtype=torch.int64),
+            done=torch.zeros_like(at_start),
+            terminated=torch.zeros_like(at_start),
+            truncated=torch.zeros_like(at_start),
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        task = self.task
+        pos, t = tensordict["position"], tensordict["time"]  # [N, 2], [N, 1]
+        u_fluid = self.flow.velocity(pos, t.squeeze(-1))  # [N, 2]
+        u_propel = task.propel_max * tensordict["action"].clamp(-1.0, 1.0)  # [N, 2]
+        u_agent = u_fluid + u_propel
+        new_pos = pos + task.dt * u_agent  # dx/dt = u_agent, explicit Euler
+        new_t = t + task.dt
+        e = 0.5 * u_propel.square().sum(-1, keepdim=True)  # [N, 1]
+
+        reward, outcome = self.reward(pos, new_pos, new_t, u_propel, u_fluid)
+        terminated = (outcome == ARRIVED) | (outcome == LEFT_DOMAIN)
+        truncated = outcome == TIMED_OUT
+        new_u_fluid = self.flow.velocity(new_pos, new_t.squeeze(-1))
+        return TensorDict(
+            observation=self._observe(new_pos, new_t, new_u_fluid),
+            position=new_pos,
+            time=new_t,
+            fluid_velocity=u_fluid,
+            propel_velocity=u_propel,
+            E_propel=tensordict["E_propel"] + task.dt * e,
+            E_total=tensordict["E_total"] + task.dt * 0.5 * u_agent.square().sum(-1, keepdim=True),
+            released_at_start=tensordict["released_at_start"],
+            outcome=outcome,
+            reward=reward,
+            done=terminated | truncated,
+            terminated=terminated,
+            truncated=truncated,
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def reward(
+        self,
+        pos: torch.Tensor,
+        new_pos: torch.Tensor,
+        new_t: torch.Tensor,
+        u_propel: torch.Tensor,
+        u_fluid: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reward ``r = r_s + r_e + r_h`` (eqs. 2-5) and outcome of one step, both ``[N, 1]``.
+
+        Args:
+            pos, new_pos: positions before and after the step, ``[N, 2]``.
+            new_t: time after the step, ``[N, 1]``.
+            u_propel, u_fluid: propulsion and fluid velocity during the step, ``[N, 2]``.
+        """
+        task = self.task
+        e_basic = e_max = task.e_max
+        e = 0.5 * u_propel.square().sum(-1, keepdim=True)  # [N, 1]
+        dist = (pos - self.goal).norm(dim=-1, keepdim=True)
+        new_dist = (new_pos - self.goal).norm(dim=-1, keepdim=True)
+        left = ~self.flow.inside(new_pos).unsqueeze(-1)
+        arrived = ~left & (new_dist < task.arrival_radius)
+        timed_out = ~left & ~arrived & (new_t >= task.t_max - 1e-3 * task.dt)
+
+        zero = torch.zeros_like(e)
+        # eq. 3: leaving the domain, or getting closer to the goal
+        r_s = torch.where(
+            left, task.out_of_domain_reward, torch.where(new_dist < dist, e_basic, zero)
+        )
+        # eq. 4: angle between u_propel and u_fluid at most 90 degrees <=> dot product >= 0
+        aligned = (u_propel * u_fluid).sum(-1, keepdim=True) >= 0
+        r_e = torch.where(aligned, e_basic + (e_max - e), -(e_basic + e))
+        # eq. 5: timeout penalty, or a bonus that grows the earlier the agent arrives
+        r_h = torch.where(
+            timed_out,
+            task.timeout_reward,
+            torch.where(arrived, task.time_bonus * (task.t_max - new_t), zero),
+        )
+        outcome = torch.full_like(e, RUNNING, dtype=torch.int64)
+        outcome = torch.where(arrived, ARRIVED, outcome)
+        outcome = torch.where(left, LEFT_DOMAIN, outcome)
+        outcome = torch.where(timed_out, TIMED_OUT, outcome)
+        return r_s + r_e + r_h, outcome

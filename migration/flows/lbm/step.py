@@ -1,0 +1,136 @@
+"""The fused lattice Boltzmann step: stream (with walls), then collide, flow and temperature.
+
+The state between steps is the *post-collision* populations; one step reads every
+population once at a shifted position and writes it once, the least memory traffic a
+two-lattice scheme can have. :func:`lbm_step` is plain torch; :func:`compiled_step` is the
+same function through ``torch.compile`` (one kernel per step on CPU), cached per
+``(shape, dtype, device)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import astuple, dataclass
+
+import torch
+from torch import Tensor
+
+from migration.flows.lbm.boundaries import (
+    anti_bounce_back,
+    beyond_bottom_or_top,
+    beyond_side_wall,
+    bounce_back,
+    either,
+    node_indices,
+)
+from migration.flows.lbm.collision import collide_flow, collide_temperature, magic_rate
+from migration.flows.lbm.stencils import D2Q5, D2Q9
+from migration.flows.lbm.streaming import shift
+from migration.flows.lbm.units import LatticeUnits
+
+Planes = Sequence[Tensor]
+StepFn = Callable[[Planes, Planes, Tensor], tuple[list[Tensor], list[Tensor]]]
+
+# TRT "magic" numbers (1/s_odd - 1/2)(1/s_even - 1/2): 3/16 puts a bounce-back wall exactly
+# half-way for Poiseuille flow; 1/4 is the most stable choice for advection-diffusion.
+FLOW_MAGIC = 3 / 16
+TEMPERATURE_MAGIC = 1 / 4
+ENERGY_RATE = 1.0  # s_e = s_eps: bulk viscosity (1/s_e - 1/2)/3 = 1/6, damps sound waves
+
+
+@dataclass(frozen=True)
+class StepParameters:
+    """Every number the kernel needs, in lattice units; a tensor at run time (no recompiles)."""
+
+    s_e: float
+    s_eps: float
+    s_q: float
+    s_nu: float
+    buoyancy: float  # g beta, lattice units, per unit of free-fall temperature
+    s_alpha: float
+    s_ghost: float
+    t_hot: float  # bottom wall, free-fall temperature
+    t_cold: float  # top wall
+
+    @classmethod
+    def from_units(cls, units: LatticeUnits) -> StepParameters:
+        s_nu = 1.0 / units.tau_nu
+        s_alpha = 1.0 / units.tau_alpha
+        return cls(
+            s_e=ENERGY_RATE,
+            s_eps=ENERGY_RATE,
+            s_q=magic_rate(s_nu, FLOW_MAGIC),
+            s_nu=s_nu,
+            buoyancy=units.buoyancy_lu,
+            s_alpha=s_alpha,
+            s_ghost=magic_rate(s_alpha, TEMPERATURE_MAGIC),
+            t_hot=0.5,
+            t_cold=-0.5,
+        )
+
+    def as_tensor(self, dtype: torch.dtype, device: torch.device | str) -> Tensor:
+        """Shape ``[9]``, in field order."""
+        return torch.tensor(astuple(self), dtype=dtype, device=device)
+
+
+def stream_flow(f_post: Planes) -> list[Tensor]:
+    """Pull-stream the 9 flow populations ``[ny, nx]`` with no-slip bounce-back on all walls."""
+    ny, nx = f_post[0].shape
+    row, col = node_indices(ny, nx, f_post[0].device)
+    out = []
+    for i, (cx, cy) in enumerate(D2Q9.velocities):
+        mask = either(beyond_side_wall(cx, col, nx), beyond_bottom_or_top(cy, row, ny))
+        reflected = f_post[D2Q9.opposite[i]]
+        out.append(bounce_back(shift(f_post[i], cx, cy), reflected, mask))
+    return out
+
+
+def stream_temperature(
+    g_post: Planes, t_hot: Tensor | float, t_cold: Tensor | float
+) -> list[Tensor]:
+    """Pull-stream the 5 temperature populations: fixed bottom/top, adiabatic sides."""
+    ny, nx = g_post[0].shape
+    row, col = node_indices(ny, nx, g_post[0].device)
+    out = []
+    for i, (cx, cy) in enumerate(D2Q5.velocities):
+        streamed = shift(g_post[i], cx, cy)
+        reflected = g_post[D2Q5.opposite[i]]
+        if cy != 0:  # the source is beyond the bottom (cy = 1) or the top (cy = -1)
+            t_wall = t_hot if cy == 1 else t_cold
+            wall = beyond_bottom_or_top(cy, row, ny)
+            out.append(anti_bounce_back(streamed, reflected, wall, D2Q5.weights[i], t_wall))
+        else:
+            out.append(bounce_back(streamed, reflected, beyond_side_wall(cx, col, nx)))
+    return out
+
+
+def lbm_step(f_post: Planes, g_post: Planes, params: Tensor) -> tuple[list[Tensor], list[Tensor]]:
+    """One time step of the coupled flow and temperature.
+
+    Args:
+        f_post: 9 post-collision flow populations ``f*_i - w_i``, each ``[ny, nx]``.
+        g_post: 5 post-collision temperature populations, each ``[ny, nx]``.
+        params: :meth:`StepParameters.as_tensor`, ``[9]``.
+
+    Returns:
+        the next post-collision ``(f_post, g_post)``, same shapes.
+    """
+    s_e, s_eps, s_q, s_nu, buoyancy, s_alpha, s_ghost, t_hot, t_cold = params.unbind()
+    f = stream_flow(f_post)
+    g = stream_temperature(g_post, t_hot, t_cold)
+    temp = g[0] + g[1] + g[2] + g[3] + g[4]
+    # Oberbeck-Boussinesq: F = rho0 g beta (T - T0) y_hat, with rho0 = 1 and T0 = 0.
+    f_next, _, ux, uy = collide_flow(f, buoyancy * temp, s_e, s_eps, s_q, s_nu)
+    g_next, _ = collide_temperature(g, ux, uy, s_alpha, s_ghost)
+    return f_next, g_next
+
+
+_COMPILED: dict[tuple[tuple[int, int], torch.dtype, str], StepFn] = {}
+
+
+def compiled_step(shape: tuple[int, int], dtype: torch.dtype, device: torch.device) -> StepFn:
+    """:func:`lbm_step` through ``torch.compile``, one compiled function per key."""
+    key = (tuple(shape), dtype, str(device))
+    if key not in _COMPILED:
+        _COMPILED[key] = torch.compile(lbm_step, dynamic=False, fullgraph=True)
+    return _COMPILED[key]
