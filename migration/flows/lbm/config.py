@@ -1,0 +1,78 @@
+"""The configuration of a Rayleigh-Benard run, and its validation."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+MIN_RESOLUTION = 8  # nodes across H: below this the walls' boundary layers cannot exist
+MAX_MACH = 0.3  # free-fall velocity over c_s: beyond, compressibility errors grow as Ma^2
+MIN_BOUNDARY_LAYER_NODES = 3.0  # nodes across the thermal boundary layer delta = H / (2 Nu)
+
+
+class ConfigError(ValueError):
+    """A configuration value out of its allowed range; the message is one line."""
+
+
+@dataclass
+class RayleighBenardConfig:
+    """2D Rayleigh-Benard convection in an ``L x H`` cell (free-fall units).
+
+    Hot bottom (T = +0.5), cold top (T = -0.5), adiabatic sides, no-slip everywhere.
+    """
+
+    name: str = "rayleigh_benard"
+    ra: float = 1e8  # Rayleigh number g beta dT H^3 / (nu alpha)
+    pr: float = 0.71  # Prandtl number nu / alpha
+    aspect_ratio: float = 2.0  # Gamma = L / H
+    resolution: int = 256  # lattice nodes across H; L gets round(Gamma * resolution)
+    mach: float = 0.1  # free-fall velocity / lattice sound speed
+    dtype: str = "float32"  # "float32" or "float64"
+    device: str = "cpu"  # any torch device, e.g. "cuda"
+    compile: bool = True  # torch.compile the step (else the same physics, eager)
+    duration: float = 200.0  # free-fall times to run
+    average_from: float = 50.0  # start of the time-averaging window, free-fall times
+    sample_every: float = 0.1  # free-fall times between samples of the observables
+    check_every: int = 200  # lattice steps between NaN / velocity checks
+    max_velocity_lu: float = 0.35  # a lattice speed beyond this stops the run
+    perturbation: float = 0.05  # amplitude of the initial T mode sin(pi y) cos(pi n x)
+    noise: float = 1e-3  # amplitude of the initial uniform T noise
+    seed: int = 0
+    allow_coarse: bool = False  # warn instead of refusing a too coarse resolution
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Lattice ``(ny, nx)``."""
+        return self.resolution, max(1, round(self.aspect_ratio * self.resolution))
+
+
+def estimated_nusselt(ra: float) -> float:
+    """Nu(Ra) of 2D cells, Johnston & Doering, PRL 102, 064501 (2009): 0.138 Ra^0.285."""
+    return max(1.0, 0.138 * ra**0.285)
+
+
+def boundary_layer_nodes(ra: float, resolution: int) -> float:
+    """Nodes across the thermal boundary layer ``delta = H / (2 Nu)`` at the estimated Nu."""
+    return resolution / (2.0 * estimated_nusselt(ra))
+
+
+def validate(cfg: RayleighBenardConfig) -> None:
+    """Raise :class:`ConfigError` naming the first field out of range."""
+    checks = [
+        ("ra", cfg.ra > 0 and math.isfinite(cfg.ra), "a finite number > 0"),
+        ("pr", cfg.pr > 0 and math.isfinite(cfg.pr), "a finite number > 0"),
+        ("aspect_ratio", cfg.aspect_ratio > 0, "> 0"),
+        ("resolution", cfg.resolution >= MIN_RESOLUTION, f"an integer >= {MIN_RESOLUTION}"),
+        ("mach", 0 < cfg.mach <= MAX_MACH, f"0 < mach <= {MAX_MACH}"),
+        ("dtype", cfg.dtype in ("float32", "float64"), "'float32' or 'float64'"),
+        ("duration", cfg.duration > 0, "> 0 free-fall times"),
+        ("average_from", 0 <= cfg.average_from < cfg.duration, "0 <= average_from < duration"),
+        ("sample_every", cfg.sample_every > 0, "> 0 free-fall times"),
+        ("check_every", cfg.check_every >= 1, "an integer >= 1"),
+        ("max_velocity_lu", 0 < cfg.max_velocity_lu < 1, "0 < max_velocity_lu < 1"),
+        ("perturbation", cfg.perturbation >= 0, ">= 0"),
+        ("noise", cfg.noise >= 0, ">= 0"),
+    ]
+    for field, ok, allowed in checks:
+        if not ok:
+            raise ConfigError(f"flow.{field}={getattr(cfg, field)!r} is invalid: must be {allowed}")
