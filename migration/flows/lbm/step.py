@@ -31,11 +31,13 @@ from migration.flows.lbm.units import LatticeUnits
 Planes = Sequence[Tensor]
 StepFn = Callable[[Planes, Planes, Tensor], tuple[list[Tensor], list[Tensor]]]
 
-# TRT "magic" numbers (1/s_odd - 1/2)(1/s_even - 1/2): 3/16 puts a bounce-back wall exactly
-# half-way for Poiseuille flow; 1/4 is the most stable choice for advection-diffusion.
-FLOW_MAGIC = 3 / 16
-TEMPERATURE_MAGIC = 1 / 4
+# Rates of the non-hydrodynamic D2Q9 moments. s_q = 1.2 (Lallemand & Luo 2000 use 1.2-1.9)
+# damps the energy fluxes: with the TRT "magic" choice (1/s_nu - 1/2)(1/s_q - 1/2) = 3/16
+# instead, s_q ~ 0.02 at Ra = 1e8 and the plume eruption from the conductive state blows up.
 ENERGY_RATE = 1.0  # s_e = s_eps: bulk viscosity (1/s_e - 1/2)/3 = 1/6, damps sound waves
+ENERGY_FLUX_RATE = 1.2  # s_q
+# D2Q5: the TRT number (1/s_alpha - 1/2)(1/s_ghost - 1/2) = 1/4, stable for advection-diffusion.
+TEMPERATURE_MAGIC = 1 / 4
 
 
 @dataclass(frozen=True)
@@ -59,7 +61,7 @@ class StepParameters:
         return cls(
             s_e=ENERGY_RATE,
             s_eps=ENERGY_RATE,
-            s_q=magic_rate(s_nu, FLOW_MAGIC),
+            s_q=ENERGY_FLUX_RATE,
             s_nu=s_nu,
             buoyancy=units.buoyancy_lu,
             s_alpha=s_alpha,

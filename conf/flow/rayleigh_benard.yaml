@@ -1,0 +1,20 @@
+# The paper's Section IV case: 2D Rayleigh-Benard, Pr = 0.71, Ra = 1e8, L = 2H.
+# Every field is typed and documented in migration/flows/lbm/config.py.
+defaults:
+  - rayleigh_benard_schema
+  - _self_
+
+name: rayleigh_benard
+ra: 1.0e8
+pr: 0.71
+aspect_ratio: 2.0
+resolution: 256      # nodes across H: ~4.9 nodes across the thermal boundary layer H/(2 Nu)
+mach: 0.2            # free-fall velocity / lattice sound speed (local |u| stays below ~0.06 lu)
+dtype: float32
+device: cpu
+compile: true
+duration: 200.0      # free-fall times
+average_from: 50.0
+sample_every: 0.1
+check_every: 200
+seed: 0
