@@ -30,8 +30,7 @@ def from_moments(moments: Planes, stencil: Stencil) -> list[Tensor]:
     norms = stencil.moment_norms
     columns = zip(*stencil.moments, strict=True)
     return [
-        _combine(moments, [m / d for m, d in zip(column, norms, strict=True)])
-        for column in columns
+        _combine(moments, [m / d for m, d in zip(column, norms, strict=True)]) for column in columns
     ]
 
 

@@ -1,0 +1,42 @@
+"""``python -m migration.simulate`` through its real entry point."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+REQUIRED = (
+    "nusselt_hot",
+    "nusselt_cold",
+    "nusselt_volume",
+    "reynolds",
+    "average_window",
+    "lattice",
+)
+
+
+def simulate(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
+    command = [sys.executable, "-m", "migration.simulate", f"hydra.run.dir={tmp_path}", *overrides]
+    return subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+def test_simulate_writes_observables_and_snapshot(tmp_path):
+    tiny = ["flow.ra=1e4", "flow.resolution=16", "flow.aspect_ratio=1", "flow.mach=0.2"]
+    run = simulate(tmp_path, *tiny, "flow.duration=2", "flow.average_from=1", "flow.compile=false")
+    assert run.returncode == 0, run.stderr
+    observables = json.loads((tmp_path / "observables.json").read_text())
+    assert all(key in observables for key in REQUIRED)
+    assert observables["average_window"][0] >= 1.0
+    assert observables["lattice"]["shape"] == [16, 16]
+    assert (tmp_path / "snapshot.png").stat().st_size > 1000
+    assert (tmp_path / "fields.pt").exists()
+
+
+def test_simulate_refuses_a_bad_value_naming_the_field(tmp_path):
+    run = simulate(tmp_path, "flow.ra=-1")
+    assert run.returncode != 0
+    assert "flow.ra=-1" in run.stderr
+    assert "Traceback" not in run.stderr
