@@ -61,6 +61,7 @@ class EnvConfig:
     timeout_reward: float = -5.0
     random_start_fraction: float = 0.75  # training only: share of releases drawn over the domain
     observe_goal: bool = True
+    observe_phase: bool = False  # cos and sin of the phase of a time-periodic flow
 
     def check(self, domain: tuple[float, float], prefix: str = "env") -> None:
         length, height = domain
@@ -115,6 +116,7 @@ class SACConfig:
     alpha_init: float = 1.0
     target_entropy: float = -2.0  # -(action dim)
     updates_per_frame: float = 1.0  # gradient updates per environment frame (agent step)
+    n_steps: int = 1  # n-step TD targets (TorchRL's MultiStep); 1 is plain SAC
 
     def check(self, prefix: str = "agent") -> None:
         sizes = list(self.hidden_sizes)
@@ -141,6 +143,7 @@ class SACConfig:
             self.updates_per_frame,
             "0 < updates_per_frame <= 64",
         )
+        require(1 <= self.n_steps <= 100, f"{prefix}.n_steps", self.n_steps, "1..100")
 
 
 # --------------------------------------------------------------------------------- run

@@ -23,6 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.postprocs import MultiStep
 from torchrl.envs import RewardSum, TransformedEnv
 from torchrl.record.loggers.tensorboard import TensorboardLogger
 from tqdm import tqdm
@@ -43,6 +44,7 @@ TRANSITION_KEYS = (
     ("next", "reward"),
     ("next", "done"),
     ("next", "terminated"),
+    ("next", "truncated"),
 )
 EPISODE_COLUMNS = ("frame", "return", "outcome", "arrival_time", "E_propel", "released_at_start")
 
@@ -58,7 +60,7 @@ def task_params(env_cfg: schema.EnvConfig, **overrides: Any) -> TaskParams:
 
 
 def make_agent(cfg: schema.TrainConfig, env: MigrationEnv):
-    actor = make_actor(env.observation_size, env.action_spec, cfg.agent.hidden_sizes)
+    actor = make_actor(env.observation_size, env.action_spec_unbatched, cfg.agent.hidden_sizes)
     qvalue = make_qvalue(env.observation_size, env.action_spec.shape[-1], cfg.agent.hidden_sizes)
     return actor.to(env.device), qvalue.to(env.device)
 
@@ -140,6 +142,9 @@ def train(cfg: schema.TrainConfig, run_dir: Path) -> dict[str, Any]:
         storage=LazyTensorStorage(cfg.agent.buffer_size, device=cfg.device),
         batch_size=cfg.agent.batch_size,
     )
+    # n-step targets: MultiStep rewrites "next" n steps ahead and sets steps_to_next_obs,
+    # which SACLoss's TD(0) estimator reads as gamma ** steps_to_next_obs.
+    multistep = MultiStep(cfg.agent.gamma, cfg.agent.n_steps) if cfg.agent.n_steps > 1 else None
     eval_env = make_eval_env(cfg, flow)
     logger = TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir))
     episodes = EpisodeLog(run_dir / "episodes.csv")
@@ -151,7 +156,10 @@ def train(cfg: schema.TrainConfig, run_dir: Path) -> dict[str, Any]:
     progress = tqdm(total=cfg.train.total_frames, unit="frame", dynamic_ncols=True)
     for batch in collector:
         frames_before, frames = frames, frames + batch.numel()
-        buffer.extend(batch.reshape(-1).select(*TRANSITION_KEYS))
+        transitions = batch.select(*TRANSITION_KEYS)
+        if multistep is not None:
+            transitions = multistep(transitions).exclude("gamma", "nonterminal")
+        buffer.extend(transitions.reshape(-1))
         for frame, ret, outcome, _, energy, _ in episodes.add(batch, frames_before):
             logger.log_scalar("episode/return", ret, step=frame)
             logger.log_scalar("episode/success", float(outcome == "arrived"), step=frame)

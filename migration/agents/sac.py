@@ -14,7 +14,10 @@ from torchrl.objectives import SACLoss, SoftUpdate
 
 
 def make_actor(observation_size: int, action_spec: TensorSpec, hidden_sizes: list[int]):
-    """Policy ``observation [N, D] -> action [N, A]`` in [-1, 1] through a tanh-Gaussian."""
+    """Policy ``observation [N, D] -> action [N, A]`` in [-1, 1] through a tanh-Gaussian.
+
+    ``action_spec`` is the unbatched spec of one agent's action, shape ``[A]``, bounds [-1, 1].
+    """
     action_size = action_spec.shape[-1]
     net = nn.Sequential(
         MLP(
@@ -31,7 +34,7 @@ def make_actor(observation_size: int, action_spec: TensorSpec, hidden_sizes: lis
         in_keys=["loc", "scale"],
         spec=action_spec,
         distribution_class=TanhNormal,
-        distribution_kwargs={"low": action_spec.space.low, "high": action_spec.space.high},
+        distribution_kwargs={"low": -1.0, "high": 1.0},
         default_interaction_type=ExplorationType.RANDOM,
         return_log_prob=False,
     )

@@ -7,6 +7,7 @@ The environment knows nothing of training: it only turns actions into motion, en
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -36,6 +37,7 @@ class TaskParams:
     timeout_reward: float = -5.0  # r_h when t >= t_max (eq. 5)
     random_start_fraction: float = 0.0  # share of resets released uniformly over the domain
     observe_goal: bool = True  # append the normalised vector to the goal to the observation
+    observe_phase: bool = False  # append (cos, sin) of the phase of a time-periodic flow
 
     @property
     def e_max(self) -> float:
@@ -50,7 +52,8 @@ class MigrationEnv(EnvBase):
 
     - ``observation`` ``[N, D]``: position scaled to [-1, 1], fluid velocity at the agent over
       the flow's maximum speed, time scaled to [-1, 1] over ``t_max``, and (``observe_goal``) the
-      vector to the goal over the domain size; D = 5 (7 with the goal).
+      vector to the goal over the domain size, and (``observe_phase``, for a time-periodic flow)
+      the cosine and sine of the flow's phase; D = 5, plus 2 for each of the two options.
     - ``position`` ``[N, 2]``, ``time`` ``[N, 1]``: the state.
     - ``fluid_velocity``, ``propel_velocity`` ``[N, 2]``: at the agent, for the last step.
     - ``E_propel``, ``E_total`` ``[N, 1]``: ``int 1/2|u_propel|^2 dt`` and ``int 1/2|u_agent|^2 dt``.
@@ -78,7 +81,8 @@ class MigrationEnv(EnvBase):
         self.domain = torch.tensor([flow.length, flow.height], device=self.device)  # [2]
         self.start = torch.tensor(task.start, device=self.device)  # [2]
         self.goal = torch.tensor(task.goal, device=self.device)  # [2]
-        self.observation_size = 7 if task.observe_goal else 5
+        self.phase_period = flow.period if task.observe_phase else None
+        self.observation_size = 5 + 2 * task.observe_goal + 2 * (self.phase_period is not None)
         self._make_specs()
         self.generator = torch.Generator(device=self.device)
         self.set_seed(0 if seed is None else seed)
@@ -121,6 +125,9 @@ class MigrationEnv(EnvBase):
         ]
         if self.task.observe_goal:
             parts.append((self.goal - pos) / self.domain)
+        if self.phase_period is not None:
+            phase = (2 * math.pi / self.phase_period) * t
+            parts.extend([torch.cos(phase), torch.sin(phase)])
         return torch.cat(parts, dim=-1)
 
     def _release_points(self) -> tuple[torch.Tensor, torch.Tensor]:

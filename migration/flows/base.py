@@ -18,6 +18,11 @@ class Flow(nn.Module):
     height: float = 1.0
 
     @property
+    def period(self) -> float | None:
+        """The flow's period in time, for a time-periodic flow; None otherwise."""
+        return None
+
+    @property
     def max_speed(self) -> float:
         """An upper bound of |u| over space and time, used to normalise observations."""
         raise NotImplementedError

@@ -33,6 +33,10 @@ class DoubleGyre(Flow):
         # |u| <= pi A and |v| <= pi A max|df/dx| with df/dx = 2 a x + b in [1 - 2 eps, 1 + 2 eps].
         return math.pi * self.A * math.hypot(1.0, 1.0 + 2.0 * abs(self.eps))
 
+    @property
+    def period(self) -> float | None:
+        return 2 * math.pi / self.omega if self.omega > 0 else None
+
     def velocity(self, pos: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         x, y = pos.unbind(-1)
         s = self.eps * torch.sin(self.omega * t)  # [N]
