@@ -13,9 +13,4 @@ hydra:
     dir: outputs/train/${flow.name}/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
     dir: outputs/multirun/${flow.name}/${now:%Y-%m-%d_%H-%M-%S}
-    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
-  job:
-    config:
-      override_dirname:
-        kv_sep: "="
-        item_sep: ","
+    subdir: ${hydra.job.num}

@@ -161,9 +161,7 @@ def write_double_gyre_figures(
     start, goal = tuple(cfg.env.start), tuple(cfg.env.goal)
     figures = {
         "Fig-DG_trajectory.png": figure_trajectory(flow, smart, start, goal),
-        "Fig-DG-trajectory-compare.png": figure_trajectory_compare(
-            flow, smart, naive, start, goal
-        ),
+        "Fig-DG-trajectory-compare.png": figure_trajectory_compare(flow, smart, naive, start, goal),
         "Fig-DG-energy-compare.png": figure_energy_compare(smart, naive),
         "Fig-DG_trajectory_with_prop_velocity.png": figure_trajectory(
             flow, smart, start, goal, propulsion=True

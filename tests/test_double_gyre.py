@@ -20,7 +20,9 @@ def formula(x, y, t, A, eps, omega):
     return u, v
 
 
-@pytest.mark.parametrize("params", [(0.1, 0.25, 2 * math.pi / 10), (0.5, 1.0, 1.3), (0.01, 0.0, 0.0)])
+@pytest.mark.parametrize(
+    "params", [(0.1, 0.25, 2 * math.pi / 10), (0.5, 1.0, 1.3), (0.01, 0.0, 0.0)]
+)
 def test_velocity_matches_formula_at_random_points(params):
     A, eps, omega = params
     gen = torch.Generator().manual_seed(1)

@@ -48,8 +48,13 @@ def test_check_env_specs(n):
 
 @pytest.mark.parametrize("observe_goal, observe_phase, size", [(False, False, 5), (True, True, 9)])
 def test_observation_layout_and_normalisation(observe_goal, observe_phase, size):
-    env = make_env(DoubleGyre(), n=256, random_start_fraction=1.0, observe_goal=observe_goal,
-                   observe_phase=observe_phase)
+    env = make_env(
+        DoubleGyre(),
+        n=256,
+        random_start_fraction=1.0,
+        observe_goal=observe_goal,
+        observe_phase=observe_phase,
+    )
     td = env.reset()
     assert td["observation"].shape == (256, size)
     assert td["observation"].abs().max() <= 1.0 + 1e-6
@@ -82,19 +87,47 @@ E = 0.5 * 2 * 0.1**2  # e_basic = e_max for propel_max = 0.1
     [
         # closer to the goal (0.25, 0.8), along the flow, half thrust on x:
         # r_s = e_basic, r_e = e_basic + e_max - e
-        ("closer, aligned", (-0.1, 0.0), [1.0, 0.8], 0.0, [-0.5, 0.0],
-         E + E + (E - 0.5 * 0.05**2), RUNNING),
+        (
+            "closer, aligned",
+            (-0.1, 0.0),
+            [1.0, 0.8],
+            0.0,
+            [-0.5, 0.0],
+            E + E + (E - 0.5 * 0.05**2),
+            RUNNING,
+        ),
         # farther from the goal, against the flow: r_s = 0, r_e = -(e_basic + e)
-        ("farther, against", (-0.05, 0.0), [1.0, 0.8], 0.0, [1.0, 0.0],
-         0.0 - (E + 0.5 * 0.1**2), RUNNING),
+        (
+            "farther, against",
+            (-0.05, 0.0),
+            [1.0, 0.8],
+            0.0,
+            [1.0, 0.0],
+            0.0 - (E + 0.5 * 0.1**2),
+            RUNNING,
+        ),
         # no propulsion counts as aligned and costs nothing: r_e = 2 e_max; drifting away: r_s = 0
         ("drift away", (0.1, 0.0), [1.0, 0.8], 0.0, [0.0, 0.0], 2 * E, RUNNING),
         # left the domain: r_s = -10 (r_e still counts)
-        ("left", (0.0, 0.0), [1.995, 0.5], 0.0, [1.0, 0.0],
-         -10.0 + (2 * E - 0.5 * 0.1**2), LEFT_DOMAIN),
+        (
+            "left",
+            (0.0, 0.0),
+            [1.995, 0.5],
+            0.0,
+            [1.0, 0.0],
+            -10.0 + (2 * E - 0.5 * 0.1**2),
+            LEFT_DOMAIN,
+        ),
         # arrived within delta_0 at t = 5.1: r_h = eps (t_max - t) = 1.0 * (20 - 5.1)
-        ("arrived", (0.0, 0.0), [0.29, 0.8], 5.0, [-1.0, 0.0],
-         E + (2 * E - 0.5 * 0.1**2) + 14.9, ARRIVED),
+        (
+            "arrived",
+            (0.0, 0.0),
+            [0.29, 0.8],
+            5.0,
+            [-1.0, 0.0],
+            E + (2 * E - 0.5 * 0.1**2) + 14.9,
+            ARRIVED,
+        ),
         # t reaches t_max at rest (distance unchanged, r_s = 0): r_h = -5
         ("timeout", (0.0, 0.0), [1.0, 0.5], 19.9, [0.0, 0.0], 2 * E - 5.0, TIMED_OUT),
     ],

@@ -6,7 +6,7 @@ import argparse
 import importlib
 
 SUITES = {
-    "lbm": "migration.bench.lbm",  # MLUPS of the Rayleigh-Benard LBM step against the bandwidth bound
+    "lbm": "migration.bench.lbm",  # MLUPS of the Rayleigh-Benard LBM step vs the bandwidth bound
     "train": "migration.bench.train",  # wall-clock time until the double-gyre agent meets the bar
 }
 

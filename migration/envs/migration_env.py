@@ -56,7 +56,7 @@ class MigrationEnv(EnvBase):
       the cosine and sine of the flow's phase; D = 5, plus 2 for each of the two options.
     - ``position`` ``[N, 2]``, ``time`` ``[N, 1]``: the state.
     - ``fluid_velocity``, ``propel_velocity`` ``[N, 2]``: at the agent, for the last step.
-    - ``E_propel``, ``E_total`` ``[N, 1]``: ``int 1/2|u_propel|^2 dt`` and ``int 1/2|u_agent|^2 dt``.
+    - ``E_propel``, ``E_total`` ``[N, 1]``: integrals of ``1/2|u_propel|^2`` and ``1/2|u_agent|^2``.
     - ``released_at_start`` bool ``[N, 1]``: the episode began at ``task.start`` (not a random
       release point).
     - ``outcome`` int64 ``[N, 1]``: RUNNING, ARRIVED, LEFT_DOMAIN or TIMED_OUT.
@@ -117,7 +117,7 @@ class MigrationEnv(EnvBase):
 
     # ----------------------------------------------------------------------------- physics
     def _observe(self, pos: torch.Tensor, t: torch.Tensor, u_fluid: torch.Tensor) -> torch.Tensor:
-        """Normalised observation ``[N, D]`` from position ``[N, 2]``, time ``[N, 1]``, u ``[N, 2]``."""
+        """Normalised observation ``[N, D]`` from position ``[N, 2]``, time ``[N, 1]``, u_fluid."""
         parts = [
             2.0 * pos / self.domain - 1.0,
             u_fluid / self.flow.max_speed,

@@ -1,0 +1,45 @@
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# A training run small enough for the suite: short episodes, tiny networks, a few updates.
+TINY_TRAIN = [
+    "env.num_agents=16",
+    "env.t_max=3.0",
+    "train.total_frames=3072",
+    "train.steps_per_batch=16",
+    "train.init_random_frames=512",
+    "train.eval_every_frames=1024",
+    "train.checkpoint_every_frames=1024",
+    "train.threads=1",
+    "agent.hidden_sizes=[16,16]",
+    "agent.batch_size=64",
+    "agent.updates_per_frame=0.05",
+]
+
+
+def run_module(module: str, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    """Run ``python -m module args`` from the repository root, as a user would."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
+    return subprocess.run(
+        [sys.executable, "-m", module, *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory) -> Path:
+    """A finished tiny training run through the real Hydra entry point."""
+    run_dir = tmp_path_factory.mktemp("train") / "run"
+    result = run_module("migration.train", *TINY_TRAIN, f"hydra.run.dir={run_dir}")
+    assert result.returncode == 0, result.stderr[-3000:]
+    return run_dir

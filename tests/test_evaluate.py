@@ -1,0 +1,44 @@
+"""Metrics: the angle correlation of eq. 9 and the naive agent's energies."""
+
+import math
+
+import pytest
+import torch
+
+from migration.agents.naive import naive_trajectory
+from migration.evaluate import angle_correlation
+from tests.test_env import UniformFlow
+
+
+def test_angle_correlation_of_aligned_and_opposed_turns():
+    theta = torch.linspace(-1.0, 1.0, 50)
+    u = torch.stack([torch.cos(theta), torch.sin(theta)], -1)
+    assert angle_correlation(0.1 * u, u) == pytest.approx(1.0)
+    mirrored = torch.stack([torch.cos(-theta), torch.sin(-theta)], -1)
+    assert angle_correlation(mirrored, u) == pytest.approx(-1.0)
+
+
+def test_angle_correlation_of_unrelated_directions_is_small():
+    gen = torch.Generator().manual_seed(0)
+    a = torch.randn(20000, 2, generator=gen)
+    b = torch.randn(20000, 2, generator=gen)
+    assert abs(angle_correlation(a, b)) < 0.03
+
+
+def test_naive_agent_in_still_fluid_spends_half_speed_squared_times_time():
+    start, goal = torch.tensor([2.0, 1.0]), torch.tensor([0.25, 0.8])
+    traj = naive_trajectory(UniformFlow((0.0, 0.0)), start, goal, total_time=10.0, dt=0.1)
+    speed = float((goal - start).norm()) / 10.0
+    assert float(traj["E_propel"][-1]) == pytest.approx(0.5 * speed**2 * 10.0, rel=1e-5)
+    torch.testing.assert_close(traj["position"][-1], goal)
+    assert len(traj["time"]) == 101 and math.isclose(float(traj["time"][-1]), 10.0, rel_tol=1e-6)
+
+
+def test_naive_agent_against_a_uniform_current_pays_for_it():
+    start, goal = torch.tensor([2.0, 0.5]), torch.tensor([0.0, 0.5])
+    with_current = naive_trajectory(UniformFlow((0.1, 0.0)), start, goal, 10.0, 0.1)
+    u_propel = torch.tensor([-0.2 - 0.1, 0.0])  # u_agent - u_fluid
+    assert float(with_current["E_propel"][-1]) == pytest.approx(
+        0.5 * float(u_propel.square().sum()) * 10.0, rel=1e-5
+    )
+    assert float(with_current["E_total"][-1]) == pytest.approx(0.5 * 0.2**2 * 10.0, rel=1e-5)

@@ -1,0 +1,138 @@
+"""The training entry point end to end: files it writes, evaluation, sweeps, bad configs."""
+
+import csv
+import json
+
+import pytest
+import torch
+
+from tests.conftest import TINY_TRAIN, run_module
+
+METRIC_KEYS = {
+    "flow",
+    "episodes",
+    "success_rate",
+    "arrival_time",
+    "E_propel_smart",
+    "E_propel_naive",
+    "energy_ratio",
+    "E_total_smart",
+    "E_total_naive",
+    "angle_correlation",
+    "return",
+}
+FIGURES = [
+    "Fig-DG_trajectory.png",
+    "Fig-DG-trajectory-compare.png",
+    "Fig-DG-energy-compare.png",
+    "Fig-DG-training.png",
+    "Fig-DG_trajectory_with_prop_velocity.png",
+]
+
+
+def test_training_writes_checkpoints_logs_and_evaluation(tiny_run):
+    for name in ("last.pt", "best.pt"):
+        data = torch.load(tiny_run / "checkpoints" / name, weights_only=True)
+        assert data["format"].startswith("migration-checkpoint")
+        assert any(k.endswith("weight") for k in data["actor"])
+    last = torch.load(tiny_run / "checkpoints" / "last.pt", weights_only=True)
+    assert last["frames"] >= 3072 and last["updates"] > 0
+
+    with open(tiny_run / "episodes.csv", newline="") as file:
+        rows = list(csv.DictReader(file))
+    assert rows, "no finished episode was logged"
+    assert set(rows[0]) >= {"frame", "return", "outcome", "arrival_time", "E_propel"}
+    frames = [int(r["frame"]) for r in rows]
+    assert frames == sorted(frames) and frames[-1] <= last["frames"]
+    assert {r["outcome"] for r in rows} <= {"arrived", "left", "timeout"}
+    for r in rows:
+        assert (r["arrival_time"] != "") == (r["outcome"] == "arrived")
+
+    assert list(tiny_run.glob("tensorboard/**/events.out.tfevents.*"))
+    assert (tiny_run / ".hydra" / "config.yaml").is_file()
+
+    metrics = json.loads((tiny_run / "eval" / "metrics.json").read_text())
+    assert set(metrics) >= METRIC_KEYS
+    assert metrics["flow"]["name"] == "double_gyre"
+    assert 0.0 <= metrics["success_rate"] <= 1.0
+    assert metrics["E_propel_naive"] > 0
+    for figure in FIGURES:
+        path = tiny_run / "eval" / figure
+        assert path.stat().st_size > 10_000, figure  # a drawn PNG, not an empty file
+
+
+def test_tensorboard_has_the_promised_scalars(tiny_run):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    (events,) = tiny_run.glob("tensorboard/**/events.out.tfevents.*")
+    acc = EventAccumulator(str(events))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    for tag in (
+        "episode/return",
+        "episode/success",
+        "episode/E_propel",
+        "train/loss_qvalue",
+        "train/loss_actor",
+        "train/alpha",
+        "eval/return",
+    ):
+        assert tag in tags, tag
+
+
+def test_evaluate_command_reproduces_the_final_metrics(tiny_run):
+    before = json.loads((tiny_run / "eval" / "metrics.json").read_text())
+    result = run_module("migration.evaluate", str(tiny_run))
+    assert result.returncode == 0, result.stderr[-2000:]
+    after = json.loads((tiny_run / "eval" / "metrics.json").read_text())
+    assert after == before  # deterministic policy, deterministic flow
+
+
+def test_evaluate_refuses_a_folder_that_is_no_run(tmp_path):
+    result = run_module("migration.evaluate", str(tmp_path))
+    assert result.returncode != 0
+    assert "not a training run folder" in result.stderr
+
+
+def test_multirun_sweeps_the_flow_amplitude(tmp_path):
+    sweep = tmp_path / "sweep"
+    result = run_module(
+        "migration.train",
+        "-m",
+        "flow.A=0.08,0.12",
+        *TINY_TRAIN,
+        "train.total_frames=1024",
+        "eval.figures=false",
+        f"hydra.sweep.dir={sweep}",
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    amplitudes = sorted(
+        json.loads(p.read_text())["flow"]["A"] for p in sweep.glob("*/eval/metrics.json")
+    )
+    assert amplitudes == [0.08, 0.12]
+
+
+BAD_CONFIGS = [
+    ("flow.A=-1", "flow.A"),
+    ("flow.A=abc", "flow.A"),
+    ("flow.eps=-0.5", "flow.eps"),
+    ("env.start=[3.0,1.0]", "env.start"),
+    ("env.goal=[2.0,1.0]", "env.goal"),
+    ("env.dt=0", "env.dt"),
+    ("env.t_max=-3", "env.t_max"),
+    ("env.arrival_radius=0", "env.arrival_radius"),
+    ("env.propel_max=0", "env.propel_max"),
+    ("agent.gamma=1.5", "agent.gamma"),
+    ("agent.hidden_sizes=[0]", "agent.hidden_sizes"),
+    ("flow=no_such_flow", "flow"),
+]
+
+
+@pytest.mark.parametrize("override, field", BAD_CONFIGS, ids=[o for o, _ in BAD_CONFIGS])
+def test_bad_config_fails_fast_naming_the_field(override, field, tmp_path):
+    result = run_module("migration.train", override, f"hydra.run.dir={tmp_path / 'run'}")
+    assert result.returncode != 0
+    message = result.stderr + result.stdout
+    assert field in message, message[-2000:]
+    assert "Traceback" not in message
+    assert not (tmp_path / "run" / "checkpoints").exists()
