@@ -7,10 +7,12 @@ defaults:
 
 seed: 0
 device: cpu
+resume: null  # a run folder: continue it from checkpoints/last.pt
 
 hydra:
+  output_subdir: ${hydra_subdir:${resume}}
   run:
-    dir: outputs/train/${flow.name}/${now:%Y-%m-%d_%H-%M-%S}
+    dir: ${run_dir:${resume},outputs/train/${flow.name}/${now:%Y-%m-%d_%H-%M-%S}}
   sweep:
     dir: outputs/multirun/${flow.name}/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}

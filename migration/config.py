@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
+from omegaconf import MISSING, OmegaConf
 
 
 class ConfigError(ValueError):
@@ -204,6 +204,7 @@ class TrainConfig:
     solved: SolvedConfig = field(default_factory=SolvedConfig)
     seed: int = 0
     device: str = "cpu"
+    resume: str | None = None  # a run folder to continue from its last checkpoint
     debug: bool = False  # show tracebacks of config errors
 
 
@@ -213,6 +214,13 @@ AGENTS: dict[str, type] = {"sac": SACConfig}
 
 def register() -> None:
     """Put the schemas into Hydra's ConfigStore (the yaml files in conf/ extend them)."""
+    # conf/train.yaml: a resumed run writes into its own folder, its Hydra files aside.
+    OmegaConf.register_new_resolver(
+        "run_dir", lambda resume, fresh: resume if resume else fresh, replace=True
+    )
+    OmegaConf.register_new_resolver(
+        "hydra_subdir", lambda resume: ".hydra/resumed" if resume else ".hydra", replace=True
+    )
     store = ConfigStore.instance()
     store.store(name="train_schema", node=TrainConfig)
     store.store(group="flow", name="double_gyre_schema", node=DoubleGyreConfig)

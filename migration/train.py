@@ -2,17 +2,22 @@
 
 The loop reads top to bottom: collect a batch from N agents, store it, take gradient steps,
 and every so often evaluate the deterministic policy from the task's start (the best evaluation
-return is kept as ``checkpoints/best.pt``, the paper's "best model"). At the end the best policy
-is evaluated against the naive agent into ``eval/``.
+return is kept as ``checkpoints/best.pt``, the paper's "best model") and write a checkpoint.
+At the end the best policy is evaluated against the naive agent into ``eval/``.
+
+SIGINT or SIGTERM finishes the current batch of updates, writes a checkpoint and exits;
+``python -m migration.train resume=<run dir>`` continues exactly where the checkpoint left off.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import math
+import signal
 import sys
 import time
-from dataclasses import asdict, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -20,22 +25,28 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.postprocs import MultiStep
-from torchrl.envs import RewardSum, TransformedEnv
 from torchrl.record.loggers.tensorboard import TensorboardLogger
 from tqdm import tqdm
 
 from migration import config as schema
 from migration.agents.sac import make_actor, make_loss, make_optimizers, make_qvalue, sac_update
+from migration.checkpoint import (
+    CheckpointError,
+    load_buffer,
+    load_checkpoint,
+    prune,
+    save_buffer,
+    save_checkpoint,
+)
 from migration.envs import ARRIVED, OUTCOME_NAMES, MigrationEnv, TaskParams
 from migration.evaluate import evaluate_policy, evaluate_run, is_solved, make_eval_env
 from migration.flows import Flow, make_flow
-from migration.io import save_torch_atomic, write_text_atomic
+from migration.io import write_text_atomic
 
-CHECKPOINT_FORMAT = "migration-checkpoint-v1"
 # What the SAC loss reads from a transition; the rest of the tensordict is not stored.
 TRANSITION_KEYS = (
     "observation",
@@ -47,8 +58,26 @@ TRANSITION_KEYS = (
     ("next", "truncated"),
 )
 EPISODE_COLUMNS = ("frame", "return", "outcome", "arrival_time", "E_propel", "released_at_start")
+EVALUATION_COLUMNS = (
+    "frames",
+    "updates",
+    "wall_time",
+    "unix_time",
+    "return",
+    "success_rate",
+    "arrival_time",
+    "energy_ratio",
+    "angle_correlation",
+    "solved",
+)
+# Overrides a resumed run accepts; anything else would change what the checkpoint trained.
+RESUME_OVERRIDES = ("resume", "train.total_frames", "train.threads", "debug")
 
 schema.register()
+
+
+class TrainingError(RuntimeError):
+    """Training cannot go on (a non-finite loss, a checkpoint that does not fit)."""
 
 
 def task_params(env_cfg: schema.EnvConfig, **overrides: Any) -> TaskParams:
@@ -65,6 +94,18 @@ def make_agent(cfg: schema.TrainConfig, env: MigrationEnv):
     return actor.to(env.device), qvalue.to(env.device)
 
 
+@dataclass
+class Progress:
+    """Counters of a training run; saved in every checkpoint."""
+
+    frames: int = 0  # environment frames collected (agent steps)
+    updates: int = 0  # gradient updates taken
+    updates_owed: float = 0.0  # fractional updates carried to the next batch
+    best_return: float = -math.inf  # best evaluation return so far (best.pt)
+    last_eval: int = 0  # frames at the last evaluation
+    last_checkpoint: int = 0  # frames at the last checkpoint
+
+
 class EpisodeLog:
     """Rows of finished training episodes, kept in memory and written atomically as CSV."""
 
@@ -75,54 +116,114 @@ class EpisodeLog:
     def add(self, batch: TensorDictBase, frames_before: int) -> list[tuple]:
         """Append a row per episode that ended in ``batch`` ``[N, T]``; return the new rows."""
         nxt = batch["next"]
-        n_agents = batch.shape[0]
         agent, step = nxt["done"].squeeze(-1).nonzero(as_tuple=True)
         ended = nxt[agent, step]
-        frames = frames_before + (step + 1) * n_agents
+        frames = frames_before + (step + 1) * batch.shape[0]
         outcome = ended["outcome"].squeeze(-1)
         arrival = torch.where(outcome == ARRIVED, ended["time"].squeeze(-1), torch.nan)
-        new = list(
+        new = sorted(
             zip(
                 frames.tolist(),
-                ended["episode_reward"].squeeze(-1).tolist(),
+                ended["episode_return"].squeeze(-1).tolist(),
                 [OUTCOME_NAMES[o] for o in outcome.tolist()],
                 arrival.tolist(),
                 ended["E_propel"].squeeze(-1).tolist(),
                 [int(s) for s in ended["released_at_start"].squeeze(-1).tolist()],
                 strict=True,
-            )
+            ),
+            key=lambda row: row[0],
         )
-        new.sort(key=lambda row: row[0])
         self.rows.extend(new)
         return new
+
+    def load(self, up_to_frame: int) -> None:
+        """Read back the rows of a run being resumed, up to its checkpoint."""
+        with open(self.path, newline="") as file:
+            for r in csv.DictReader(file):
+                if int(r["frame"]) <= up_to_frame:
+                    arrival = float(r["arrival_time"]) if r["arrival_time"] else math.nan
+                    self.rows.append(
+                        (int(r["frame"]), float(r["return"]), r["outcome"], arrival,
+                         float(r["E_propel"]), int(r["released_at_start"]))
+                    )  # fmt: skip
 
     def write(self) -> None:
         text = io.StringIO()
         writer = csv.writer(text)
         writer.writerow(EPISODE_COLUMNS)
         for frame, ret, outcome, arrival, energy, at_start in self.rows:
-            arrival_text = "" if arrival != arrival else f"{arrival:.4f}"  # NaN -> empty
-            writer.writerow([frame, f"{ret:.6f}", outcome, arrival_text, f"{energy:.6g}", at_start])
+            arrival_text = "" if math.isnan(arrival) else repr(arrival)
+            writer.writerow([frame, repr(ret), outcome, arrival_text, repr(energy), at_start])
         write_text_atomic(self.path, text.getvalue())
 
 
-def save_checkpoint(path: Path, actor, loss, optimizers, state: dict[str, Any]) -> None:
-    save_torch_atomic(
-        path,
-        {
-            "format": CHECKPOINT_FORMAT,
-            "actor": actor.state_dict(),
-            "loss": loss.state_dict(),
-            "optimizers": {k: opt.state_dict() for k, opt in optimizers.items()},
-            **state,
-        },
+class EvaluationLog:
+    """``evaluations.csv``: one row per periodic evaluation, rewritten atomically."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.rows: list[str] = []
+
+    def add(self, metrics: dict[str, Any]) -> None:
+        self.rows.append(
+            ",".join("" if metrics[k] is None else str(metrics[k]) for k in EVALUATION_COLUMNS)
+        )
+        write_text_atomic(self.path, "\n".join([",".join(EVALUATION_COLUMNS), *self.rows]) + "\n")
+
+    def load(self, up_to_frame: int) -> None:
+        lines = self.path.read_text().splitlines()[1:] if self.path.exists() else []
+        self.rows = [line for line in lines if int(line.split(",")[0]) <= up_to_frame]
+
+
+class ScalarLog:
+    """TensorBoard scalars held back until the next checkpoint, so that a resumed run neither
+    repeats nor misses a step."""
+
+    def __init__(self, logger: TensorboardLogger):
+        self.logger = logger
+        self.pending: list[tuple[str, float, int]] = []
+
+    def add(self, name: str, value: float, step: int) -> None:
+        self.pending.append((name, float(value), int(step)))
+
+    def flush(self) -> None:
+        for name, value, step in self.pending:
+            self.logger.log_scalar(name, value, step=step)
+        self.logger.experiment.flush()
+        self.pending.clear()
+
+
+class Interrupt:
+    """Turns SIGINT and SIGTERM into a request to stop at the next safe point."""
+
+    def __init__(self):
+        self.signum: int | None = None
+
+    def __enter__(self) -> Interrupt:
+        self._previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        self.signum = signum
+
+    def __exit__(self, *exc) -> None:
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+
+
+def make_replay_buffer(cfg: schema.SACConfig, device: str) -> TensorDictReplayBuffer:
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.buffer_size, device=device), batch_size=cfg.batch_size
     )
 
 
-def train(cfg: schema.TrainConfig, run_dir: Path) -> dict[str, Any]:
-    """Train per ``cfg`` into ``run_dir``; return the final evaluation's metrics."""
-    torch.manual_seed(cfg.seed)
+def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[str, Any] | None:
+    """Train per ``cfg`` into ``run_dir`` (continuing its checkpoint if ``resume``).
+
+    Returns the final evaluation's metrics, or None when a signal stopped the run early.
+    """
     torch.set_num_threads(cfg.train.threads)
+    torch.manual_seed(cfg.seed)
     flow = make_flow(cfg.flow)
     env = MigrationEnv(
         flow, task_params(cfg.env), cfg.env.num_agents, device=cfg.device, seed=cfg.seed
@@ -130,115 +231,168 @@ def train(cfg: schema.TrainConfig, run_dir: Path) -> dict[str, Any]:
     actor, qvalue = make_agent(cfg, env)
     loss, target_updater = make_loss(actor, qvalue, cfg.agent)
     optimizers = make_optimizers(loss, cfg.agent.lr)
-    collector = Collector(
-        TransformedEnv(env, RewardSum()),
-        actor,
-        frames_per_batch=cfg.env.num_agents * cfg.train.steps_per_batch,
-        total_frames=cfg.train.total_frames,
-        init_random_frames=cfg.train.init_random_frames,
-        device=cfg.device,
-    )
-    buffer = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(cfg.agent.buffer_size, device=cfg.device),
-        batch_size=cfg.agent.batch_size,
-    )
+    buffer = make_replay_buffer(cfg.agent, cfg.device)
     # n-step targets: MultiStep rewrites "next" n steps ahead and sets steps_to_next_obs,
     # which SACLoss's TD(0) estimator reads as gamma ** steps_to_next_obs.
     multistep = MultiStep(cfg.agent.gamma, cfg.agent.n_steps) if cfg.agent.n_steps > 1 else None
     eval_env = make_eval_env(cfg, flow)
-    logger = TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir))
     episodes = EpisodeLog(run_dir / "episodes.csv")
+    evaluations = EvaluationLog(run_dir / "evaluations.csv")
     checkpoints = run_dir / "checkpoints"
+    progress, state = Progress(), None
+    if resume:
+        state = load_checkpoint(checkpoints / "last.pt")
+        restore(state, actor, loss, optimizers, env, buffer, checkpoints)
+        progress = Progress(**state["progress"])
+        episodes.load(progress.frames)
+        evaluations.load(progress.frames)
+    scalars = ScalarLog(TensorboardLogger(exp_name="tensorboard", log_dir=str(run_dir)))
 
-    frames, updates, updates_owed = 0, 0, 0.0
-    best_return, last_eval, last_checkpoint = -float("inf"), 0, 0
+    def checkpoint() -> None:
+        check_finite(loss, progress)
+        buffer_dir = f"buffer-{progress.frames}"
+        saved_buffer = save_buffer(buffer, checkpoints / buffer_dir)
+        episodes.write()
+        scalars.flush()
+        save_checkpoint(
+            checkpoints / "last.pt",
+            {
+                "actor": actor.state_dict(),
+                "loss": loss.state_dict(),
+                "optimizers": {k: opt.state_dict() for k, opt in optimizers.items()},
+                "progress": asdict(progress),
+                "rng": {"torch": torch.get_rng_state(), "env": env.generator.get_state()},
+                "env_state": env.running_state().to_dict(),
+                "buffer": {"dir": buffer_dir, **saved_buffer},
+                "observation_size": env.observation_size,
+                "config": OmegaConf.to_container(OmegaConf.structured(cfg)),
+            },
+        )
+        prune(checkpoints, "buffer-*", keep=buffer_dir)
+        progress.last_checkpoint = progress.frames
+
+    remaining = cfg.train.total_frames - progress.frames
+    collector = Collector(
+        env,
+        actor,
+        frames_per_batch=cfg.env.num_agents * cfg.train.steps_per_batch,
+        total_frames=max(remaining, 1),
+        init_random_frames=max(cfg.train.init_random_frames - progress.frames, 0),
+        device=cfg.device,
+        auto_register_policy_transforms=False,
+    )
+    if state is not None:  # after the collector, whose construction draws random numbers
+        torch.set_rng_state(state["rng"]["torch"])
     start_time = time.perf_counter()
-    progress = tqdm(total=cfg.train.total_frames, unit="frame", dynamic_ncols=True)
-    for batch in collector:
-        frames_before, frames = frames, frames + batch.numel()
-        transitions = batch.select(*TRANSITION_KEYS)
-        if multistep is not None:
-            transitions = multistep(transitions).exclude("gamma", "nonterminal")
-        buffer.extend(transitions.reshape(-1))
-        for frame, ret, outcome, _, energy, _ in episodes.add(batch, frames_before):
-            logger.log_scalar("episode/return", ret, step=frame)
-            logger.log_scalar("episode/success", float(outcome == "arrived"), step=frame)
-            logger.log_scalar("episode/E_propel", energy, step=frame)
+    bar = tqdm(
+        total=cfg.train.total_frames, initial=progress.frames, unit="frame", dynamic_ncols=True
+    )
+    with Interrupt() as interrupt:
+        for batch in collector if remaining > 0 else []:
+            frames_before = progress.frames
+            progress.frames += batch.numel()
+            transitions = batch.select(*TRANSITION_KEYS)
+            if multistep is not None:
+                transitions = multistep(transitions).exclude("gamma", "nonterminal")
+            buffer.extend(transitions.reshape(-1))
+            for frame, ret, outcome, _, energy, _ in episodes.add(batch, frames_before):
+                scalars.add("episode/return", ret, frame)
+                scalars.add("episode/success", outcome == "arrived", frame)
+                scalars.add("episode/E_propel", energy, frame)
 
-        if frames >= cfg.train.init_random_frames:
-            updates_owed += batch.numel() * cfg.agent.updates_per_frame
-            for _ in range(int(updates_owed)):
-                losses = sac_update(loss, optimizers, buffer.sample())
-                target_updater.step()
-                updates += 1
-            updates_owed -= int(updates_owed)
-            if updates:
-                for key, value in losses.items():
-                    logger.log_scalar(f"train/{key}", float(value), step=frames)
+            if progress.frames >= cfg.train.init_random_frames:
+                progress.updates_owed += batch.numel() * cfg.agent.updates_per_frame
+                for _ in range(int(progress.updates_owed)):
+                    losses = sac_update(loss, optimizers, buffer.sample())
+                    target_updater.step()
+                    progress.updates += 1
+                if int(progress.updates_owed):
+                    if not all(torch.isfinite(v).all() for v in losses.values()):
+                        raise TrainingError(non_finite_message(progress, checkpoints))
+                    for key, value in losses.items():
+                        scalars.add(f"train/{key}", value, progress.frames)
+                progress.updates_owed -= int(progress.updates_owed)
 
-        solved = False
-        if frames - last_eval >= cfg.train.eval_every_frames or frames >= cfg.train.total_frames:
-            last_eval = frames
-            metrics, _, _ = evaluate_policy(eval_env, actor, asdict(cfg.flow))
-            metrics.update(frames=frames, updates=updates)
-            metrics["wall_time"] = time.perf_counter() - start_time
-            for key in ("return", "success_rate", "energy_ratio", "angle_correlation"):
-                if metrics[key] is not None:
-                    logger.log_scalar(f"eval/{key}", metrics[key], step=frames)
-            solved = is_solved(metrics, cfg.solved)
-            metrics["solved"] = solved
-            if metrics["return"] > best_return:
-                best_return = metrics["return"]
-                save_torch_atomic(
-                    checkpoints / "best.pt",
-                    {"format": CHECKPOINT_FORMAT, "actor": actor.state_dict(), "metrics": metrics},
+            solved = False
+            last = progress.frames >= cfg.train.total_frames
+            if progress.frames - progress.last_eval >= cfg.train.eval_every_frames or last:
+                progress.last_eval = progress.frames
+                metrics, _, _ = evaluate_policy(eval_env, actor, asdict(cfg.flow))
+                metrics.update(frames=progress.frames, updates=progress.updates)
+                metrics["wall_time"] = time.perf_counter() - start_time  # s since this start
+                metrics["unix_time"] = time.time()
+                solved = metrics["solved"] = is_solved(metrics, cfg.solved)
+                for key in ("return", "success_rate", "energy_ratio", "angle_correlation"):
+                    if metrics[key] is not None:
+                        scalars.add(f"eval/{key}", metrics[key], progress.frames)
+                if metrics["return"] > progress.best_return:
+                    progress.best_return = metrics["return"]
+                    save_checkpoint(
+                        checkpoints / "best.pt", {"actor": actor.state_dict(), "metrics": metrics}
+                    )
+                evaluations.add(metrics)
+                bar.set_postfix(
+                    eval_return=f"{metrics['return']:.2f}",
+                    best=f"{progress.best_return:.2f}",
+                    arrived=metrics["success_rate"] == 1.0,
                 )
-            log_evaluation(run_dir / "evaluations.csv", metrics)
-            episodes.write()
-            progress.set_postfix(
-                eval_return=f"{metrics['return']:.2f}",
-                best=f"{best_return:.2f}",
-                arrived=metrics["success_rate"] == 1.0,
-            )
-        if frames - last_checkpoint >= cfg.train.checkpoint_every_frames or solved:
-            last_checkpoint = frames
-            state = {"frames": frames, "updates": updates, "best_return": best_return}
-            save_checkpoint(checkpoints / "last.pt", actor, loss, optimizers, state)
-        progress.update(batch.numel())
-        if solved and cfg.train.stop_when_solved:
-            break
-    progress.close()
+            bar.update(batch.numel())
+            stop = solved and cfg.train.stop_when_solved
+            due = progress.frames - progress.last_checkpoint >= cfg.train.checkpoint_every_frames
+            if due or last or stop or interrupt.signum is not None:
+                checkpoint()
+            if interrupt.signum is not None:
+                bar.close()
+                collector.shutdown()
+                name = signal.Signals(interrupt.signum).name
+                print(
+                    f"{name}: stopped after {progress.frames} frames; checkpoint written.\n"
+                    f"resume with: python -m migration.train resume={run_dir}",
+                    file=sys.stderr,
+                )
+                return None
+            if stop:
+                break
+    bar.close()
     collector.shutdown()
-
-    state = {"frames": frames, "updates": updates, "best_return": best_return}
-    save_checkpoint(checkpoints / "last.pt", actor, loss, optimizers, state)
-    episodes.write()
+    if progress.last_checkpoint != progress.frames:
+        checkpoint()
     return evaluate_run(run_dir)
 
 
-EVALUATION_COLUMNS = (
-    "frames",
-    "updates",
-    "wall_time",
-    "return",
-    "success_rate",
-    "arrival_time",
-    "energy_ratio",
-    "angle_correlation",
-    "solved",
-)
+def restore(state, actor, loss, optimizers, env, buffer, checkpoints: Path) -> None:
+    """Put a checkpoint's networks, optimisers, agents, env RNG and replay buffer back."""
+    if state["observation_size"] != env.observation_size:
+        raise CheckpointError(
+            f"the checkpoint's observation has {state['observation_size']} entries, "
+            f"this configuration's {env.observation_size}"
+        )
+    actor.load_state_dict(state["actor"])
+    loss.load_state_dict(state["loss"])
+    for key, opt in optimizers.items():
+        opt.load_state_dict(state["optimizers"][key])
+    env.generator.set_state(state["rng"]["env"])
+    env.restore(TensorDict(state["env_state"], batch_size=env.batch_size))
+    load_buffer(buffer, checkpoints / state["buffer"]["dir"], state["buffer"])
 
 
-def log_evaluation(path: Path, metrics: dict[str, Any]) -> None:
-    """Append one row to ``evaluations.csv`` (rewritten atomically)."""
-    old = path.read_text() if path.exists() else ",".join(EVALUATION_COLUMNS) + "\n"
-    row = ",".join("" if metrics[k] is None else str(metrics[k]) for k in EVALUATION_COLUMNS)
-    write_text_atomic(path, old + row + "\n")
+def check_finite(loss, progress: Progress) -> None:
+    for name, param in loss.named_parameters():
+        if not torch.isfinite(param).all():
+            raise TrainingError(f"parameter {name} is not finite at frame {progress.frames}")
+
+
+def non_finite_message(progress: Progress, checkpoints: Path) -> str:
+    return (
+        f"a SAC loss became NaN or infinite at update {progress.updates} "
+        f"(frame {progress.frames}); the last good checkpoint is kept in {checkpoints}. "
+        "Try a lower agent.lr or another seed."
+    )
 
 
 def load_config(run_dir: Path) -> schema.TrainConfig:
     """The typed config a run folder was trained with (``.hydra/config.yaml``)."""
-    path = run_dir / ".hydra" / "config.yaml"
+    path = Path(run_dir) / ".hydra" / "config.yaml"
     if not path.is_file():
         raise FileNotFoundError(f"{run_dir} is not a training run folder: no {path}")
     raw = OmegaConf.load(path)
@@ -248,41 +402,52 @@ def load_config(run_dir: Path) -> schema.TrainConfig:
     return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(base), raw))
 
 
-def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Load one of our checkpoints without executing code (``weights_only=True``)."""
-    if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}")
-    try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # any unpickling failure: not a file of ours
-        raise ValueError(f"{path} is not a migration checkpoint ({type(error).__name__})") from None
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not a migration checkpoint (format {CHECKPOINT_FORMAT})")
-    return data
-
-
 def load_run(run_dir: Path, checkpoint: str = "best.pt") -> tuple[schema.TrainConfig, Flow, Any]:
     """Config, flow and trained actor of a run folder."""
     cfg = load_config(run_dir)
     flow = make_flow(cfg.flow)
     probe = MigrationEnv(flow, task_params(cfg.env), num_agents=1, device=cfg.device)
     actor, _ = make_agent(cfg, probe)
-    actor.load_state_dict(load_checkpoint(run_dir / "checkpoints" / checkpoint)["actor"])
+    actor.load_state_dict(load_checkpoint(Path(run_dir) / "checkpoints" / checkpoint)["actor"])
     return cfg, flow, actor
 
 
+def resumed_config(config: schema.TrainConfig) -> schema.TrainConfig:
+    """The stored config of the run named by ``resume``, with the overrides a resume accepts."""
+    run_dir = Path(config.resume)
+    if not (run_dir / "checkpoints" / "last.pt").is_file():
+        raise schema.ConfigError("resume", str(run_dir), "a training run folder with a checkpoint")
+    overridden = [o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task]
+    for key in overridden:
+        if key not in RESUME_OVERRIDES and not key.startswith("hydra."):
+            raise schema.ConfigError(
+                key, "(overridden)", f"a resumed run keeps its config; only {RESUME_OVERRIDES}"
+            )
+    stored = load_config(run_dir)
+    stored.resume = config.resume
+    stored.debug = config.debug
+    for key in ("total_frames", "threads"):
+        if f"train.{key}" in overridden:
+            setattr(stored.train, key, getattr(config.train, key))
+    return stored
+
+
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
-def main(cfg: DictConfig) -> dict[str, Any]:
+def main(cfg: DictConfig) -> dict[str, Any] | None:
     config: schema.TrainConfig = OmegaConf.to_object(cfg)
     try:
+        if config.resume:
+            config = resumed_config(config)
         schema.validate(config)
-    except schema.ConfigError as error:
+        run_dir = Path(HydraConfig.get().runtime.output_dir)
+        metrics = train(config, run_dir, resume=bool(config.resume))
+    except (schema.ConfigError, CheckpointError, TrainingError, FileNotFoundError) as error:
         if config.debug:
             raise
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
-    metrics = train(config, run_dir)
+    if metrics is None:  # stopped by a signal, checkpoint written
+        sys.exit(0)
     summary = ", ".join(
         f"{k}={metrics[k]:.3g}" if isinstance(metrics[k], float) else f"{k}={metrics[k]}"
         for k in ("success_rate", "arrival_time", "return", "energy_ratio", "angle_correlation")

@@ -36,14 +36,14 @@ def test_training_writes_checkpoints_logs_and_evaluation(tiny_run):
         assert data["format"].startswith("migration-checkpoint")
         assert any(k.endswith("weight") for k in data["actor"])
     last = torch.load(tiny_run / "checkpoints" / "last.pt", weights_only=True)
-    assert last["frames"] >= 3072 and last["updates"] > 0
+    assert last["progress"]["frames"] >= 3072 and last["progress"]["updates"] > 0
 
     with open(tiny_run / "episodes.csv", newline="") as file:
         rows = list(csv.DictReader(file))
     assert rows, "no finished episode was logged"
     assert set(rows[0]) >= {"frame", "return", "outcome", "arrival_time", "E_propel"}
     frames = [int(r["frame"]) for r in rows]
-    assert frames == sorted(frames) and frames[-1] <= last["frames"]
+    assert frames == sorted(frames) and frames[-1] <= last["progress"]["frames"]
     assert {r["outcome"] for r in rows} <= {"arrived", "left", "timeout"}
     for r in rows:
         assert (r["arrival_time"] != "") == (r["outcome"] == "arrived")

@@ -19,6 +19,19 @@ from migration.flows.base import Flow
 
 # Outcome codes of a finished episode, stored in the "outcome" entry (int64, shape [N, 1]).
 RUNNING, ARRIVED, LEFT_DOMAIN, TIMED_OUT = 0, 1, 2, 3
+# What an agent is, between steps: the entries a checkpoint keeps to resume a rollout.
+STATE_KEYS = (
+    "observation",
+    "position",
+    "time",
+    "fluid_velocity",
+    "propel_velocity",
+    "E_propel",
+    "E_total",
+    "episode_return",
+    "released_at_start",
+    "outcome",
+)
 OUTCOME_NAMES = {RUNNING: "running", ARRIVED: "arrived", LEFT_DOMAIN: "left", TIMED_OUT: "timeout"}
 
 
@@ -57,6 +70,7 @@ class MigrationEnv(EnvBase):
     - ``position`` ``[N, 2]``, ``time`` ``[N, 1]``: the state.
     - ``fluid_velocity``, ``propel_velocity`` ``[N, 2]``: at the agent, for the last step.
     - ``E_propel``, ``E_total`` ``[N, 1]``: integrals of ``1/2|u_propel|^2`` and ``1/2|u_agent|^2``.
+    - ``episode_return`` ``[N, 1]``: the sum of rewards since the agent's release.
     - ``released_at_start`` bool ``[N, 1]``: the episode began at ``task.start`` (not a random
       release point).
     - ``outcome`` int64 ``[N, 1]``: RUNNING, ARRIVED, LEFT_DOMAIN or TIMED_OUT.
@@ -86,6 +100,8 @@ class MigrationEnv(EnvBase):
         self._make_specs()
         self.generator = torch.Generator(device=self.device)
         self.set_seed(0 if seed is None else seed)
+        self._state: TensorDictBase | None = None  # the state of all N agents after the last call
+        self._restore: TensorDictBase | None = None  # returned by the next full reset, once
 
     # ----------------------------------------------------------------------------- specs
     def _make_specs(self) -> None:
@@ -100,6 +116,7 @@ class MigrationEnv(EnvBase):
             propel_velocity=vec2.clone(),
             E_propel=scalar.clone(),
             E_total=scalar.clone(),
+            episode_return=scalar.clone(),
             released_at_start=Unbounded(shape=(*n, 1), dtype=torch.bool, device=self.device),
             outcome=Unbounded(shape=(*n, 1), dtype=torch.int64, device=self.device),
             shape=n,
@@ -138,9 +155,36 @@ class MigrationEnv(EnvBase):
         at_start = draw >= self.task.random_start_fraction
         return torch.where(at_start, self.start, uniform), at_start
 
+    # ----------------------------------------------------------------------------- state
+    def running_state(self) -> TensorDictBase:
+        """State of all N agents after the last step or reset (resets merged), for checkpoints."""
+        if self._state is None:
+            raise RuntimeError("the environment has not been reset yet")
+        return self._state.clone()
+
+    def restore(self, state: TensorDictBase) -> None:
+        """Make the next full reset return ``state`` (from :meth:`running_state`) instead."""
+        self._restore = state.to(self.device).clone()
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        # Fresh states for all N agents; EnvBase merges them in only where "_reset" is set,
-        # so a partial reset leaves the other agents untouched.
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        if self._restore is not None and (mask is None or mask.all()):
+            fresh, self._restore = self._restore, None
+            flag = torch.zeros_like(fresh["released_at_start"])
+            fresh.update(done=flag, terminated=flag.clone(), truncated=flag.clone())
+        else:
+            fresh = self._fresh_agents()
+        # EnvBase merges `fresh` in only where "_reset" is set, so a partial reset leaves the
+        # other agents untouched; the running state is merged the same way.
+        state = fresh.select(*STATE_KEYS)
+        if mask is None or self._state is None:
+            self._state = state
+        else:
+            self._state = state.where(mask.reshape(self.batch_size), self._state)
+        return fresh
+
+    def _fresh_agents(self) -> TensorDictBase:
+        """Newly released agents, all N of them."""
         pos, at_start = self._release_points()
         t = torch.zeros(self.num_agents, 1, device=self.device)
         u_fluid = self.flow.velocity(pos, t.squeeze(-1))
@@ -153,6 +197,7 @@ class MigrationEnv(EnvBase):
             propel_velocity=torch.zeros_like(pos),
             E_propel=zeros1,
             E_total=zeros1.clone(),
+            episode_return=zeros1.clone(),
             released_at_start=at_start,
             outcome=torch.full_like(t, RUNNING, dtype=torch.int64),
             done=torch.zeros_like(at_start),
@@ -163,6 +208,12 @@ class MigrationEnv(EnvBase):
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        out = self._advance(tensordict)
+        self._state = out.select(*STATE_KEYS)
+        return out
+
+    def _advance(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Kinematics, energies and reward of one step of all N agents."""
         task = self.task
         pos, t = tensordict["position"], tensordict["time"]  # [N, 2], [N, 1]
         u_fluid = self.flow.velocity(pos, t.squeeze(-1))  # [N, 2]
@@ -184,6 +235,7 @@ class MigrationEnv(EnvBase):
             propel_velocity=u_propel,
             E_propel=tensordict["E_propel"] + task.dt * e,
             E_total=tensordict["E_total"] + task.dt * 0.5 * u_agent.square().sum(-1, keepdim=True),
+            episode_return=tensordict["episode_return"] + reward,
             released_at_start=tensordict["released_at_start"],
             outcome=outcome,
             reward=reward,

@@ -1,0 +1,158 @@
+"""Interrupted runs resume exactly; killed runs leave nothing truncated; pickles are refused."""
+
+import csv
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+
+import torch
+
+from tests.conftest import ROOT, TINY_TRAIN, run_module
+
+# Longer than the shared tiny run so that a signal lands part way; checkpoints every batch.
+RUN = [
+    *TINY_TRAIN,
+    "train.total_frames=8192",
+    "train.checkpoint_every_frames=2048",
+    "eval.figures=false",
+]
+
+
+def start(run_dir) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "migration.train", *RUN, f"hydra.run.dir={run_dir}"],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+
+def wait_for_checkpoint(run_dir, process, timeout=300.0) -> None:
+    last = run_dir / "checkpoints" / "last.pt"
+    deadline = time.monotonic() + timeout
+    while not last.exists():
+        assert process.poll() is None, process.communicate()[1][-2000:]
+        assert time.monotonic() < deadline, "no checkpoint appeared"
+        time.sleep(0.05)
+
+
+def finished(run_dir):
+    last = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=True)
+    buffer_size = last["buffer"]["size"]
+    with open(run_dir / "episodes.csv", newline="") as file:
+        rows = list(csv.reader(file))
+    metrics = json.loads((run_dir / "eval" / "metrics.json").read_text())
+    return last["progress"], buffer_size, rows, metrics
+
+
+def uninterrupted(tmp_path_factory, _cache={}):
+    if "run" not in _cache:
+        run_dir = tmp_path_factory.mktemp("whole") / "run"
+        result = run_module("migration.train", *RUN, f"hydra.run.dir={run_dir}")
+        assert result.returncode == 0, result.stderr[-2000:]
+        _cache["run"] = finished(run_dir)
+    return _cache["run"]
+
+
+def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path, tmp_path_factory):
+    run_dir = tmp_path / "run"
+    process = start(run_dir)
+    wait_for_checkpoint(run_dir, process)
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=300)
+    assert process.returncode == 0, err[-2000:]
+    assert "resume with: python -m migration.train resume=" in err
+    stopped = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=True)["progress"]
+    assert stopped["frames"] < 8192, "the signal came too late to interrupt anything"
+    assert not (run_dir / "eval" / "metrics.json").exists()
+
+    result = run_module("migration.train", f"resume={run_dir}")
+    assert result.returncode == 0, result.stderr[-2000:]
+    progress, buffer_size, rows, metrics = finished(run_dir)
+    ref_progress, ref_buffer_size, ref_rows, ref_metrics = uninterrupted(tmp_path_factory)
+    assert progress["frames"] == ref_progress["frames"] == 8192
+    assert progress["updates"] == ref_progress["updates"]
+    assert buffer_size == ref_buffer_size == 8192
+    assert rows == ref_rows  # same episodes, same returns, no duplicate and no gap
+    assert metrics == ref_metrics
+
+
+def test_sigkill_leaves_loadable_files_and_resume_finishes(tmp_path, tmp_path_factory):
+    run_dir = tmp_path / "run"
+    process = start(run_dir)
+    wait_for_checkpoint(run_dir, process)
+    time.sleep(1.0)
+    process.kill()
+    process.communicate(timeout=60)
+
+    last = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=True)
+    assert last["progress"]["frames"] > 0
+    for name in ("episodes.csv", "evaluations.csv"):
+        with open(run_dir / name, newline="") as file:
+            rows = list(csv.reader(file))
+        assert rows and all(len(r) == len(rows[0]) for r in rows), name
+    assert not list(run_dir.rglob("*.tmp")), "a temporary file was left as if it were real"
+
+    result = run_module("migration.train", f"resume={run_dir}")
+    assert result.returncode == 0, result.stderr[-2000:]
+    progress, buffer_size, rows, metrics = finished(run_dir)
+    ref_progress, ref_buffer_size, ref_rows, ref_metrics = uninterrupted(tmp_path_factory)
+    assert progress["frames"] == ref_progress["frames"]
+    assert buffer_size == ref_buffer_size
+    assert rows == ref_rows
+    assert metrics == ref_metrics
+
+
+def test_same_seed_gives_identical_runs(tmp_path, tmp_path_factory):
+    run_dir = tmp_path / "again"
+    result = run_module("migration.train", *RUN, f"hydra.run.dir={run_dir}")
+    assert result.returncode == 0, result.stderr[-2000:]
+    _, _, rows, metrics = finished(run_dir)
+    _, _, ref_rows, ref_metrics = uninterrupted(tmp_path_factory)
+    assert rows == ref_rows and metrics == ref_metrics
+
+
+class Payload:
+    """Unpickling this runs a shell command that leaves a marker file behind."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_crafted_pickle_checkpoint_is_refused_and_runs_nothing(tiny_run, tmp_path):
+    marker = tmp_path / "pwned"
+    fake = tmp_path / "fake_run"
+    (fake / "checkpoints").mkdir(parents=True)
+    (fake / ".hydra").mkdir()
+    (fake / ".hydra" / "config.yaml").write_text((tiny_run / ".hydra" / "config.yaml").read_text())
+    for name in ("best.pt", "last.pt"):
+        with open(fake / "checkpoints" / name, "wb") as file:
+            pickle.dump({"format": "migration-checkpoint-v1", "x": Payload(marker)}, file)
+
+    evaluated = run_module("migration.evaluate", str(fake))
+    resumed = run_module("migration.train", f"resume={fake}")
+    for result in (evaluated, resumed):
+        assert result.returncode != 0
+        assert "is not a migration checkpoint" in result.stderr, result.stderr[-2000:]
+    assert not marker.exists(), "unpickling the checkpoint executed code"
+
+
+def test_a_file_that_is_not_a_checkpoint_is_refused(tiny_run, tmp_path):
+    fake = tmp_path / "fake_run"
+    (fake / "checkpoints").mkdir(parents=True)
+    (fake / ".hydra").mkdir()
+    (fake / ".hydra" / "config.yaml").write_text((tiny_run / ".hydra" / "config.yaml").read_text())
+    (fake / "checkpoints" / "best.pt").write_bytes(b"not a checkpoint at all")
+    torch.save({"weights": torch.zeros(3)}, fake / "checkpoints" / "last.pt")
+    for result in (
+        run_module("migration.evaluate", str(fake)),
+        run_module("migration.train", f"resume={fake}"),
+    ):
+        assert result.returncode != 0
+        assert "is not a migration checkpoint" in result.stderr, result.stderr[-2000:]
