@@ -5,6 +5,10 @@ folder: ``observables.json`` (time-averaged Nusselt numbers three ways and Reyno
 number, the averaging window, the lattice parameters), ``timeseries.csv`` (the sampled
 observables), ``fields.pt`` (final velocity and temperature, free-fall units) and
 ``snapshot.png`` (temperature contour with velocity vectors).
+
+The same four files are also written every ``flow.write_every`` free-fall times during the
+run (atomically: a reader never sees a half-written file), with ``"finished": false`` in
+``observables.json``, so an interrupted run leaves its results so far.
 """
 
 from __future__ import annotations
@@ -40,14 +44,30 @@ def run(cfg: RayleighBenardConfig, out_dir: Path) -> dict:
     solver = RayleighBenardSolver(cfg)
     mass_start = solver.mass_lu()
     samples: list[dict[str, float]] = []
-    sample_times = _sample_times(cfg)
-    with tqdm(sample_times, desc="Rayleigh-Benard", unit="sample", mininterval=1.0) as bar:
+    next_write = cfg.write_every
+    with tqdm(_sample_times(cfg), desc="Rayleigh-Benard", unit="sample", mininterval=1.0) as bar:
         for time_ff in bar:
             solver.advance_to(time_ff)
             sample = solver.observables()
             samples.append(sample)
             bar.set_postfix_str(f"t={sample['time']:.1f} Nu={sample['nusselt_hot']:.3f}")
+            if sample["time"] >= next_write and time_ff < cfg.duration:
+                write_results(out_dir, cfg, solver, samples, mass_start, finished=False)
+                next_write += cfg.write_every
+    return write_results(out_dir, cfg, solver, samples, mass_start, finished=True)
+
+
+def write_results(
+    out_dir: Path,
+    cfg: RayleighBenardConfig,
+    solver: RayleighBenardSolver,
+    samples: list[dict[str, float]],
+    mass_start: float,
+    finished: bool,
+) -> dict:
+    """Write ``observables.json``, ``timeseries.csv``, ``fields.pt`` and ``snapshot.png``."""
     summary = summarise(cfg, solver, samples, mass_start)
+    summary["finished"] = finished
     write_json_atomic(out_dir / "observables.json", summary)
     write_text_atomic(out_dir / "timeseries.csv", _csv(samples))
     save_torch_atomic(
@@ -58,10 +78,17 @@ def run(cfg: RayleighBenardConfig, out_dir: Path) -> dict:
             "temperature": solver.temperature().cpu(),
         },
     )
+    _save_snapshot(out_dir / "snapshot.png", cfg, solver)
+    return summary
+
+
+def _save_snapshot(path: Path, cfg: RayleighBenardConfig, solver: RayleighBenardSolver) -> None:
     title = f"Ra={cfg.ra:g} Pr={cfg.pr:g}"
     figure = snapshot_figure(solver.temperature(), solver.velocity_ff(), solver.time_ff, title)
-    savefig_atomic(out_dir / "snapshot.png", figure, dpi=120)
-    return summary
+    savefig_atomic(path, figure, dpi=120)
+    import matplotlib.pyplot as plt  # after snapshot_figure has chosen the Agg backend
+
+    plt.close(figure)
 
 
 def _sample_times(cfg: RayleighBenardConfig) -> list[float]:

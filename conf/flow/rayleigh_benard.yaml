@@ -17,4 +17,5 @@ duration: 200.0      # free-fall times
 average_from: 50.0
 sample_every: 0.1
 check_every: 200
+write_every: 10.0     # interim observables.json, timeseries.csv, fields.pt, snapshot.png
 seed: 0

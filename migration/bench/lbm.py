@@ -1,9 +1,18 @@
 """``python -m migration.bench lbm [--json FILE] [--threads N]``: MLUPS against the bandwidth bound.
 
-Measures, in one run: the memory-copy bandwidth of this machine (read + write) on a buffer
-the size of the lattice state, the bandwidth bound it implies for a D2Q9 + D2Q5 step (every
-population read once and written once: ``(9 + 5) * 2 * itemsize`` bytes per node update),
-and the million lattice-node updates per second of the compiled and the eager step.
+Measures, in one run:
+
+* the copy bandwidth (bytes read + bytes written per second) of ``dst.copy_(src)`` where
+  ``src`` and ``dst`` are each the size of one lattice state (14 haloed planes), which is
+  what one step does: read one state, write the other; and, for reference, on 1 GiB;
+* the bound it implies for a D2Q9 + D2Q5 step, every population read once and written once:
+  ``(9 + 5) * 2 * itemsize`` bytes per node update (112 B in float32; the side-wall masks, 3 B
+  per node, are not counted);
+* the million lattice-node updates per second (MLUPS) of the solver's step compiled and
+  eager, and of the reference step (:func:`lbm_step`) compiled.
+
+Every figure is the best of several rounds, so that a neighbour's burst on a shared machine
+does not decide it.
 """
 
 from __future__ import annotations
@@ -14,10 +23,18 @@ import time
 import torch
 
 from migration.bench.records import Record, report
+from migration.flows.lbm.lattice import PaddedLayout
 from migration.flows.lbm.solver import DTYPES
 from migration.flows.lbm.stencils import POPULATIONS_PER_NODE
-from migration.flows.lbm.step import StepParameters, compiled_step, lbm_step
+from migration.flows.lbm.step import (
+    StepParameters,
+    compiled_fused_step,
+    compiled_step,
+    fused_step,
+)
 from migration.flows.lbm.units import LatticeUnits
+
+ROUNDS = 10
 
 
 def copy_bandwidth(nbytes: int, repeats: int, device: torch.device) -> float:
@@ -34,22 +51,65 @@ def copy_bandwidth(nbytes: int, repeats: int, device: torch.device) -> float:
     return 2 * src.numel() * 4 / best
 
 
-def step_mlups(step, shape, dtype, device, steps: int) -> float:
-    """Million node updates per second of ``step`` on an ``[ny, nx]`` Ra = 1e8 state."""
-    ny, nx = shape
+def _parameters(shape: tuple[int, int], dtype: torch.dtype, device: torch.device):
+    ny, _ = shape
     units = LatticeUnits(ra=1e8, pr=0.71, resolution=ny, mach=0.1)
-    params = StepParameters.from_units(units).as_tensor(dtype, device)
+    return StepParameters.from_units(units).as_tensor(dtype, device)
+
+
+def _random_planes(shape, dtype, device) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+    """9 + 5 populations ``[ny, nx]`` of a moving state, seeded."""
     generator = torch.Generator().manual_seed(0)
-    f = [1e-3 * torch.randn(ny, nx, generator=generator, dtype=dtype).to(device) for _ in range(9)]
-    g = [0.1 * torch.randn(ny, nx, generator=generator, dtype=dtype).to(device) for _ in range(5)]
-    for _ in range(3):  # compile and warm up
-        f, g = step(f, g, params)
-    _sync(device)
-    start = time.perf_counter()
-    for _ in range(steps):
-        f, g = step(f, g, params)
-    _sync(device)
-    return ny * nx * steps / (time.perf_counter() - start) / 1e6
+    f = [1e-3 * torch.randn(*shape, generator=generator, dtype=dtype) for _ in range(9)]
+    g = [0.1 * torch.randn(*shape, generator=generator, dtype=dtype) for _ in range(5)]
+    return [p.to(device) for p in f], [p.to(device) for p in g]
+
+
+def _best_rate(advance, nodes: int, steps: int, device: torch.device) -> float:
+    """Best MLUPS over :data:`ROUNDS` rounds of ``advance(n)`` (after a warm-up)."""
+    advance(3)  # compile and warm up
+    per_round = max(1, steps // ROUNDS)
+    best = 0.0
+    for _ in range(ROUNDS):
+        _sync(device)
+        start = time.perf_counter()
+        advance(per_round)
+        _sync(device)
+        best = max(best, nodes * per_round / (time.perf_counter() - start) / 1e6)
+    return best
+
+
+def reference_mlups(step, shape, dtype, device, steps: int) -> float:
+    """MLUPS of ``step`` (:func:`lbm_step` or compiled) on an ``[ny, nx]`` Ra = 1e8 state."""
+    params = _parameters(shape, dtype, device)
+    state = _random_planes(shape, dtype, device)
+
+    def advance(n: int) -> None:
+        nonlocal state
+        for _ in range(n):
+            state = step(*state, params)
+
+    return _best_rate(advance, shape[0] * shape[1], steps, device)
+
+
+def fused_mlups(step, layout: PaddedLayout, dtype, device, steps: int) -> float:
+    """MLUPS of ``step`` (:func:`fused_step` or compiled), two states swapped each step."""
+    shape = (layout.ny, layout.nx)
+    params = _parameters(shape, dtype, device)
+    masks = layout.side_masks(device)
+    current = [layout.new_plane(dtype, device) for _ in range(POPULATIONS_PER_NODE)]
+    spare = [layout.new_plane(dtype, device) for _ in range(POPULATIONS_PER_NODE)]
+    f, g = _random_planes(shape, dtype, device)
+    for plane, values in zip(current, f + g, strict=True):
+        layout.cell(plane).copy_(values)
+
+    def advance(n: int) -> None:
+        nonlocal current, spare
+        for _ in range(n):
+            step(current[:9], current[9:], spare[:9], spare[9:], params, masks, layout)
+            current, spare = spare, current
+
+    return _best_rate(advance, layout.ny * layout.nx, steps, device)
 
 
 def _sync(device: torch.device) -> None:
@@ -63,7 +123,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
     parser.add_argument("--nx", type=int, default=512)
     parser.add_argument("--ny", type=int, default=256)
-    parser.add_argument("--steps", type=int, default=300)
+    parser.add_argument("--steps", type=int, default=400)
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="float32")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--no-eager", action="store_true", help="skip the eager step")
@@ -73,23 +133,37 @@ def main(argv: list[str] | None = None) -> None:
     device, dtype = torch.device(args.device), DTYPES[args.dtype]
     shape = (args.ny, args.nx)
     itemsize = torch.empty((), dtype=dtype).element_size()
+    layout = PaddedLayout(args.ny, args.nx, itemsize)
     bytes_per_node = POPULATIONS_PER_NODE * 2 * itemsize
-    state_bytes = POPULATIONS_PER_NODE * args.ny * args.nx * itemsize
+    state_bytes = POPULATIONS_PER_NODE * layout.size * itemsize
     bandwidth = copy_bandwidth(state_bytes, repeats=50, device=device)
     dram_bandwidth = copy_bandwidth(1 << 30, repeats=3, device=device)
     bound = bandwidth / bytes_per_node / 1e6
-    size = f"{args.nx}x{args.ny}"
-    compiled = step_mlups(compiled_step(shape, dtype, device), shape, dtype, device, args.steps)
+    size = f"{args.nx}x{args.ny}_{args.dtype}"
+    state_mib = f"{state_bytes / 2**20:.1f}MiB".replace(".", "p")
+    fused = compiled_fused_step(layout, dtype, device)
     records = [
-        Record(f"lbm_step_compiled_{size}_{args.dtype}", compiled, "MLUPS", bound),
-        Record(f"copy_bandwidth_{state_bytes >> 20}MiB", bandwidth / 1e9, "GB/s"),
+        Record(
+            f"lbm_step_compiled_{size}",
+            fused_mlups(fused, layout, dtype, device, args.steps),
+            "MLUPS",
+            bound,
+        ),
+        Record(f"copy_bandwidth_state_sized_{state_mib}", bandwidth / 1e9, "GB/s"),
         Record("copy_bandwidth_1GiB", dram_bandwidth / 1e9, "GB/s"),
-        Record(f"bandwidth_bound_{bytes_per_node}B_per_node", bound, "MLUPS"),
+        Record(f"bandwidth_bound_{bytes_per_node}B_per_node_at_state_sized_copy", bound, "MLUPS"),
     ]
+    reference = compiled_step(shape, dtype, device)
+    ref_mlups = reference_mlups(reference, shape, dtype, device, args.steps)
+    records.append(Record(f"lbm_reference_step_compiled_{size}", ref_mlups, "MLUPS", bound))
     if not args.no_eager:
-        eager = step_mlups(lbm_step, shape, dtype, device, max(10, args.steps // 20))
-        records.append(Record(f"lbm_step_eager_{size}_{args.dtype}", eager, "MLUPS", bound))
-    print(f"threads: {torch.get_num_threads()}, device: {device}")
+        eager_steps = max(ROUNDS, args.steps // 20)
+        eager = fused_mlups(fused_step, layout, dtype, device, eager_steps)
+        records.append(Record(f"lbm_step_eager_{size}", eager, "MLUPS", bound))
+    print(
+        f"threads: {torch.get_num_threads()}, device: {device}; bound = copy bandwidth on a "
+        f"{state_bytes / 2**20:.1f} MiB state-sized buffer / {bytes_per_node} B per node update"
+    )
     report(records, args.json)
 
 

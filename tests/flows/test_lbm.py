@@ -16,8 +16,14 @@ from migration.flows.lbm import (
     SimulationDiverged,
 )
 from migration.flows.lbm.collision import collide_flow, collide_temperature
+from migration.flows.lbm.lattice import PaddedLayout
 from migration.flows.lbm.stencils import D2Q5, D2Q9
-from migration.flows.lbm.step import StepParameters, compiled_step, lbm_step
+from migration.flows.lbm.step import (
+    StepParameters,
+    compiled_fused_step,
+    fused_step,
+    lbm_step,
+)
 
 DTYPES = [pytest.param("float32", id="float32"), pytest.param("float64", id="float64")]
 
@@ -101,20 +107,79 @@ def test_conductive_state_below_onset_stays_at_rest(dtype):
         assert value == pytest.approx(1.0, abs=2e-3)
 
 
-def test_compiled_step_matches_eager():
-    cfg = RayleighBenardConfig(ra=1e5, aspect_ratio=1.0, resolution=48, mach=0.1)
-    units = LatticeUnits(cfg.ra, cfg.pr, cfg.resolution, cfg.mach)
-    params = StepParameters.from_units(units).as_tensor(torch.float32, "cpu")
-    solver = RayleighBenardSolver(RayleighBenardConfig(**{**vars(cfg), "compile": False}))
-    f, g = solver.f_post, solver.g_post
-    f = [fi + 1e-3 * torch.randn_like(fi) for fi in f]  # a state with every population moving
-    fc, gc = f, g
-    step = compiled_step(cfg.shape, torch.float32, torch.device("cpu"))
-    for _ in range(10):
+def _moving_state(shape, dtype, seed=2):
+    """9 + 5 populations ``[ny, nx]`` with every population moving."""
+    gen = torch.Generator().manual_seed(seed)
+    f = [1e-2 * torch.randn(*shape, generator=gen, dtype=dtype) for _ in range(9)]
+    g = [0.1 * torch.randn(*shape, generator=gen, dtype=dtype) for _ in range(5)]
+    return f, g
+
+
+def _run_fused(step, f, g, params, layout, steps):
+    """``steps`` fused steps from ``[ny, nx]`` planes; returns the ``[ny, nx]`` cell views."""
+    dtype = f[0].dtype
+    current = [layout.new_plane(dtype, "cpu") for _ in range(14)]
+    spare = [layout.new_plane(dtype, "cpu") for _ in range(14)]
+    for plane, values in zip(current, f + g, strict=True):
+        layout.cell(plane).copy_(values)
+    masks = layout.side_masks("cpu")
+    for _ in range(steps):
+        step(current[:9], current[9:], spare[:9], spare[9:], params, masks, layout)
+        current, spare = spare, current
+    return current
+
+
+@pytest.mark.parametrize("shape", [(7, 11), (12, 5)], ids=lambda s: f"{s[0]}x{s[1]}")
+def test_layout_pull_reads_the_upstream_node(shape):
+    ny, nx = shape
+    layout = PaddedLayout(ny, nx, itemsize=8)
+    plane = layout.new_plane(torch.float64, "cpu")
+    values = torch.arange(ny * nx, dtype=torch.float64).view(ny, nx) + 1
+    layout.cell(plane).copy_(values)
+    assert layout.start * 8 % 64 == 0  # aligned stores
+    left, right, halo = layout.side_masks("cpu")
+    bottom, top = layout.bottom_top("cpu")
+    inside = ~halo
+    assert int(inside.sum()) == ny * nx and not layout.here(plane)[halo].any()
+    assert int(left.sum()) == int(right.sum()) == ny and not (left & halo).any()
+    assert int(bottom.sum()) == int(top.sum()) == nx
+    for cx, cy in D2Q9.velocities:
+        pulled = layout.pull(plane, cx, cy)[inside].view(ny, nx)
+        # out[y, x] = values[y - cy, x - cx], zero (the halo) where that lies outside
+        expected = torch.zeros(ny + 2, nx + 2, dtype=torch.float64)
+        expected[1:-1, 1:-1] = values
+        expected = expected[1 - cy : 1 - cy + ny, 1 - cx : 1 - cx + nx]
+        torch.testing.assert_close(pulled, expected, atol=0, rtol=0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=str)
+def test_fused_step_is_the_reference_step(dtype):
+    shape = (9, 14)  # walls on every side within reach of every node
+    units = LatticeUnits(ra=1e6, pr=0.71, resolution=shape[0], mach=0.2)
+    params = StepParameters.from_units(units).as_tensor(dtype, "cpu")
+    layout = PaddedLayout(*shape, itemsize=torch.empty((), dtype=dtype).element_size())
+    f, g = _moving_state(shape, dtype)
+    fused = _run_fused(fused_step, f, g, params, layout, steps=15)
+    for _ in range(15):
         f, g = lbm_step(f, g, params)
-        fc, gc = step(fc, gc, params)
-    for eager, compiled in zip(f + g, fc + gc, strict=True):
-        torch.testing.assert_close(compiled, eager, atol=1e-6, rtol=1e-5)
+    for plane, reference in zip(fused, f + g, strict=True):
+        torch.testing.assert_close(layout.cell(plane), reference, atol=0, rtol=0)
+        outside = plane.clone()
+        layout.cell(outside).zero_()
+        assert not outside.any()  # halo and lead stay zero
+
+
+def test_compiled_step_matches_eager():
+    shape = (48, 48)
+    units = LatticeUnits(ra=1e5, pr=0.71, resolution=48, mach=0.1)
+    params = StepParameters.from_units(units).as_tensor(torch.float32, "cpu")
+    layout = PaddedLayout(*shape)
+    f, g = _moving_state(shape, torch.float32)
+    eager = _run_fused(fused_step, f, g, params, layout, steps=10)
+    step = compiled_fused_step(layout, torch.float32, torch.device("cpu"))
+    compiled = _run_fused(step, f, g, params, layout, steps=10)
+    for a, b in zip(compiled, eager, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
 
 
 def test_nusselt_at_ra_1e5_matches_the_reference():

@@ -25,10 +25,18 @@ def simulate(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
 
 def test_simulate_writes_observables_and_snapshot(tmp_path):
     tiny = ["flow.ra=1e4", "flow.resolution=16", "flow.aspect_ratio=1", "flow.mach=0.2"]
-    run = simulate(tmp_path, *tiny, "flow.duration=2", "flow.average_from=1", "flow.compile=false")
+    run = simulate(
+        tmp_path,
+        *tiny,
+        "flow.duration=2",
+        "flow.average_from=1",
+        "flow.compile=false",
+        "flow.write_every=0.5",
+    )
     assert run.returncode == 0, run.stderr
     observables = json.loads((tmp_path / "observables.json").read_text())
     assert all(key in observables for key in REQUIRED)
+    assert observables["finished"] is True
     assert observables["average_window"][0] >= 1.0
     assert observables["lattice"]["shape"] == [16, 16]
     assert (tmp_path / "snapshot.png").stat().st_size > 1000
@@ -40,3 +48,25 @@ def test_simulate_refuses_a_bad_value_naming_the_field(tmp_path):
     assert run.returncode != 0
     assert "flow.ra=-1" in run.stderr
     assert "Traceback" not in run.stderr
+
+
+def test_an_interrupted_run_leaves_its_results_so_far(tmp_path):
+    """A run stopped by the guard mid-way still has the interim files it wrote."""
+    unstable = ["flow.ra=1e9", "flow.resolution=16", "flow.aspect_ratio=1", "flow.mach=0.3"]
+    run = simulate(
+        tmp_path,
+        *unstable,
+        "flow.allow_coarse=true",
+        "flow.compile=false",
+        "flow.duration=20",
+        "flow.average_from=0",
+        "flow.write_every=0.2",
+        "flow.check_every=10",
+    )
+    assert run.returncode == 1, run.stderr  # diverged
+    observables = json.loads((tmp_path / "observables.json").read_text())
+    assert observables["finished"] is False
+    assert 0 < observables["average_window"][1] < 20
+    rows = (tmp_path / "timeseries.csv").read_text().splitlines()
+    assert len(rows) >= 3 and rows[0].startswith("time,")
+    assert not list(tmp_path.glob(".*.tmp"))  # no half-written file left behind

@@ -34,6 +34,7 @@ class RayleighBenardConfig:
     average_from: float = 50.0  # start of the time-averaging window, free-fall times
     sample_every: float = 0.1  # free-fall times between samples of the observables
     check_every: int = 200  # lattice steps between NaN / velocity checks
+    write_every: float = 10.0  # free-fall times between interim writes of the results
     max_velocity_lu: float = 0.35  # a lattice speed beyond this stops the run
     perturbation: float = 0.05  # amplitude of the initial T mode sin(pi y) cos(pi n x)
     noise: float = 1e-3  # amplitude of the initial uniform T noise
@@ -69,6 +70,7 @@ def validate(cfg: RayleighBenardConfig) -> None:
         ("average_from", 0 <= cfg.average_from < cfg.duration, "0 <= average_from < duration"),
         ("sample_every", cfg.sample_every > 0, "> 0 free-fall times"),
         ("check_every", cfg.check_every >= 1, "an integer >= 1"),
+        ("write_every", cfg.write_every > 0, "> 0 free-fall times"),
         ("max_velocity_lu", 0 < cfg.max_velocity_lu < 1, "0 < max_velocity_lu < 1"),
         ("perturbation", cfg.perturbation >= 0, ">= 0"),
         ("noise", cfg.noise >= 0, ">= 0"),

@@ -9,12 +9,13 @@ from torch import Tensor
 
 from migration.flows.lbm.config import RayleighBenardConfig, validate
 from migration.flows.lbm.guards import check_resolution, check_stability
+from migration.flows.lbm.lattice import PaddedLayout
 from migration.flows.lbm.observables import kinetic_energy, nusselt, reynolds
 from migration.flows.lbm.stencils import D2Q5, D2Q9
 from migration.flows.lbm.step import (
     StepParameters,
-    compiled_step,
-    lbm_step,
+    compiled_fused_step,
+    fused_step,
     stream_flow,
     stream_temperature,
 )
@@ -27,7 +28,9 @@ class RayleighBenardSolver:
     """D2Q9-MRT flow + D2Q5-MRT temperature in a closed ``L x H`` cell.
 
     Everything public is in free-fall units. The state is the post-collision populations
-    ``f_post`` (9 planes ``f*_i - w_i``) and ``g_post`` (5 planes), each ``[ny, nx]``.
+    ``f_post`` (9 planes ``f*_i - w_i``) and ``g_post`` (5 planes), each ``[ny, nx]``: views
+    of the cell nodes of the flat haloed planes (:class:`PaddedLayout`) that the step reads,
+    while it writes a second set of planes; the two sets swap after every step.
 
     Args:
         cfg: the run configuration; validated (and the resolution checked) on entry.
@@ -43,10 +46,31 @@ class RayleighBenardSolver:
         self.shape = cfg.shape
         self.parameters = StepParameters.from_units(self.units)
         self._params = self.parameters.as_tensor(self.dtype, self.device)
-        self._step = compiled_step(self.shape, self.dtype, self.device) if cfg.compile else lbm_step
+        itemsize = torch.empty((), dtype=self.dtype).element_size()
+        self.layout = PaddedLayout(*self.shape, itemsize)
+        self._masks = self.layout.side_masks(self.device)
+        if cfg.compile:
+            self._step = compiled_fused_step(self.layout, self.dtype, self.device)
+        else:
+            self._step = fused_step
+        count = D2Q9.q + D2Q5.q
+        self._planes = [self.layout.new_plane(self.dtype, self.device) for _ in range(count)]
+        self._spare = [self.layout.new_plane(self.dtype, self.device) for _ in range(count)]
+        f_post, g_post = self.initial_state()
+        for view, values in zip(self.f_post + self.g_post, f_post + g_post, strict=True):
+            view.copy_(values)
         self.steps = 0
-        self.f_post, self.g_post = self.initial_state()
         self._fields: tuple[int, tuple[Tensor, Tensor, Tensor, Tensor]] | None = None
+
+    @property
+    def f_post(self) -> list[Tensor]:
+        """The 9 post-collision flow populations ``f*_i - w_i``, ``[ny, nx]`` views."""
+        return [self.layout.cell(plane) for plane in self._planes[: D2Q9.q]]
+
+    @property
+    def g_post(self) -> list[Tensor]:
+        """The 5 post-collision temperature populations, ``[ny, nx]`` views."""
+        return [self.layout.cell(plane) for plane in self._planes[D2Q9.q :]]
 
     def initial_state(self) -> tuple[list[Tensor], list[Tensor]]:
         """Fluid at rest, conductive ``T = 1/2 - y`` plus a mode and seeded noise."""
@@ -72,8 +96,19 @@ class RayleighBenardSolver:
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` lattice steps, checking stability every ``cfg.check_every`` steps."""
+        q = D2Q9.q
         for _ in range(n):
-            self.f_post, self.g_post = self._step(self.f_post, self.g_post, self._params)
+            current, spare = self._planes, self._spare
+            self._step(
+                current[:q],
+                current[q:],
+                spare[:q],
+                spare[q:],
+                self._params,
+                self._masks,
+                self.layout,
+            )
+            self._planes, self._spare = spare, current
             self.steps += 1
             if self.steps % self.cfg.check_every == 0:
                 self.check()

@@ -1,10 +1,17 @@
-"""The fused lattice Boltzmann step: stream (with walls), then collide, flow and temperature.
+"""The lattice Boltzmann step: stream (with walls), then collide, flow and temperature.
 
 The state between steps is the *post-collision* populations; one step reads every
 population once at a shifted position and writes it once, the least memory traffic a
-two-lattice scheme can have. :func:`lbm_step` is plain torch; :func:`compiled_step` is the
-same function through ``torch.compile`` (one kernel per step on CPU), cached per
-``(shape, dtype, device)``.
+two-lattice scheme can have.
+
+Two forms of the same physics:
+
+* :func:`lbm_step` on ``[ny, nx]`` planes, streaming by slice-and-pad: the readable
+  reference, also used to read the fields of a state;
+* :func:`fused_step` on the flat haloed planes of :class:`PaddedLayout`, written into a
+  second set of planes (the two are swapped between steps): every streamed read is a plain
+  offset load, the walls are ``torch.where`` on precomputed masks, and ``torch.compile``
+  turns the whole step into one loop over the nodes (:func:`compiled_fused_step`).
 """
 
 from __future__ import annotations
@@ -24,12 +31,14 @@ from migration.flows.lbm.boundaries import (
     node_indices,
 )
 from migration.flows.lbm.collision import collide_flow, collide_temperature, magic_rate
+from migration.flows.lbm.lattice import PaddedLayout
 from migration.flows.lbm.stencils import D2Q5, D2Q9
 from migration.flows.lbm.streaming import shift
 from migration.flows.lbm.units import LatticeUnits
 
 Planes = Sequence[Tensor]
 StepFn = Callable[[Planes, Planes, Tensor], tuple[list[Tensor], list[Tensor]]]
+FusedStepFn = Callable[[Planes, Planes, Planes, Planes, Tensor, Tensor, PaddedLayout], None]
 
 # Rates of the non-hydrodynamic D2Q9 moments. s_q = 1.2 (Lallemand & Luo 2000 use 1.2-1.9)
 # damps the energy fluxes: with the TRT "magic" choice (1/s_nu - 1/2)(1/s_q - 1/2) = 3/16
@@ -106,8 +115,26 @@ def stream_temperature(
     return out
 
 
+def collide(f: Planes, g: Planes, params: Tensor) -> tuple[list[Tensor], list[Tensor]]:
+    """Both collisions, coupled: buoyancy from the temperature, advection by the velocity.
+
+    Args:
+        f, g: the 9 and 5 streamed (pre-collision) populations, any one shape each.
+        params: :meth:`StepParameters.as_tensor`, ``[9]``.
+
+    Returns:
+        the 9 and 5 post-collision populations, same shape.
+    """
+    s_e, s_eps, s_q, s_nu, buoyancy, s_alpha, s_ghost, _, _ = params.unbind()
+    temp = g[0] + g[1] + g[2] + g[3] + g[4]
+    # Oberbeck-Boussinesq: F = rho0 g beta (T - T0) y_hat, with rho0 = 1 and T0 = 0.
+    f_next, _, ux, uy = collide_flow(f, buoyancy * temp, s_e, s_eps, s_q, s_nu)
+    g_next, _ = collide_temperature(g, ux, uy, s_alpha, s_ghost)
+    return f_next, g_next
+
+
 def lbm_step(f_post: Planes, g_post: Planes, params: Tensor) -> tuple[list[Tensor], list[Tensor]]:
-    """One time step of the coupled flow and temperature.
+    """One time step of the coupled flow and temperature (reference form).
 
     Args:
         f_post: 9 post-collision flow populations ``f*_i - w_i``, each ``[ny, nx]``.
@@ -117,17 +144,61 @@ def lbm_step(f_post: Planes, g_post: Planes, params: Tensor) -> tuple[list[Tenso
     Returns:
         the next post-collision ``(f_post, g_post)``, same shapes.
     """
-    s_e, s_eps, s_q, s_nu, buoyancy, s_alpha, s_ghost, t_hot, t_cold = params.unbind()
+    *_, t_hot, t_cold = params.unbind()
     f = stream_flow(f_post)
     g = stream_temperature(g_post, t_hot, t_cold)
-    temp = g[0] + g[1] + g[2] + g[3] + g[4]
-    # Oberbeck-Boussinesq: F = rho0 g beta (T - T0) y_hat, with rho0 = 1 and T0 = 0.
-    f_next, _, ux, uy = collide_flow(f, buoyancy * temp, s_e, s_eps, s_q, s_nu)
-    g_next, _ = collide_temperature(g, ux, uy, s_alpha, s_ghost)
-    return f_next, g_next
+    return collide(f, g, params)
+
+
+def fused_step(
+    f_post: Planes,
+    g_post: Planes,
+    f_out: Planes,
+    g_out: Planes,
+    params: Tensor,
+    masks: Tensor,
+    layout: PaddedLayout,
+) -> None:
+    """One time step on haloed planes, written into ``f_out`` and ``g_out``.
+
+    The same physics as :func:`lbm_step`, node for node.
+
+    Args:
+        f_post: 9 post-collision flow populations ``f*_i - w_i``, flat planes ``[size]``.
+        g_post: 5 post-collision temperature populations, ``[size]``.
+        f_out, g_out: planes ``[size]`` that receive the next post-collision state over
+            the span (cell nodes, and zeros in the halo columns); distinct from the inputs.
+        params: :meth:`StepParameters.as_tensor`, ``[9]``.
+        masks: :meth:`PaddedLayout.side_masks`, bool ``[3, span]``.
+        layout: the layout of every plane.
+    """
+    *_, t_hot, t_cold = params.unbind()
+    left, right, halo = masks.unbind()
+    bottom, top = layout.bottom_top(masks.device)
+    beyond_x = {1: left, -1: right, 0: None}  # the source x - c lies beyond this wall
+    beyond_y = {1: bottom, -1: top, 0: None}
+    f = []
+    for i, (cx, cy) in enumerate(D2Q9.velocities):
+        reflected = layout.here(f_post[D2Q9.opposite[i]])
+        mask = either(beyond_x[cx], beyond_y[cy])
+        f.append(bounce_back(layout.pull(f_post[i], cx, cy), reflected, mask))
+    g = []
+    for i, (cx, cy) in enumerate(D2Q5.velocities):
+        streamed = layout.pull(g_post[i], cx, cy)
+        reflected = layout.here(g_post[D2Q5.opposite[i]])
+        if cy != 0:  # fixed temperature: hot bottom (cy = 1), cold top (cy = -1)
+            t_wall = t_hot if cy == 1 else t_cold
+            weight = D2Q5.weights[i]
+            g.append(anti_bounce_back(streamed, reflected, beyond_y[cy], weight, t_wall))
+        else:
+            g.append(bounce_back(streamed, reflected, beyond_x[cx]))
+    f_next, g_next = collide(f, g, params)
+    for out, value in zip([*f_out, *g_out], [*f_next, *g_next], strict=True):
+        layout.here(out).copy_(torch.where(halo, 0.0, value))
 
 
 _COMPILED: dict[tuple[tuple[int, int], torch.dtype, str], StepFn] = {}
+_COMPILED_FUSED: dict[tuple[PaddedLayout, torch.dtype, str], FusedStepFn] = {}
 
 
 def compiled_step(shape: tuple[int, int], dtype: torch.dtype, device: torch.device) -> StepFn:
@@ -136,3 +207,13 @@ def compiled_step(shape: tuple[int, int], dtype: torch.dtype, device: torch.devi
     if key not in _COMPILED:
         _COMPILED[key] = torch.compile(lbm_step, dynamic=False, fullgraph=True)
     return _COMPILED[key]
+
+
+def compiled_fused_step(
+    layout: PaddedLayout, dtype: torch.dtype, device: torch.device
+) -> FusedStepFn:
+    """:func:`fused_step` through ``torch.compile``, one compiled function per key."""
+    key = (layout, dtype, str(device))
+    if key not in _COMPILED_FUSED:
+        _COMPILED_FUSED[key] = torch.compile(fused_step, dynamic=False, fullgraph=True)
+    return _COMPILED_FUSED[key]
