@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
@@ -114,7 +115,9 @@ class SACConfig:
     batch_size: int = 256
     buffer_size: int = 1_000_000
     alpha_init: float = 1.0
+    max_alpha: float | None = None  # cap on the automatically tuned entropy coefficient
     target_entropy: float = -2.0  # -(action dim)
+    loss_function: str = "l2"  # critic loss: l2 or smooth_l1
     updates_per_frame: float = 1.0  # gradient updates per environment frame (agent step)
     n_steps: int = 1  # n-step TD targets (TorchRL's MultiStep); 1 is plain SAC
 
@@ -137,6 +140,18 @@ class SACConfig:
             f">= batch_size={self.batch_size}",
         )
         require(self.alpha_init > 0, f"{prefix}.alpha_init", self.alpha_init, "> 0")
+        require(
+            self.max_alpha is None or self.max_alpha >= self.alpha_init,
+            f"{prefix}.max_alpha",
+            self.max_alpha,
+            f"null or >= alpha_init={self.alpha_init}",
+        )
+        require(
+            self.loss_function in ("l2", "smooth_l1"),
+            f"{prefix}.loss_function",
+            self.loss_function,
+            "l2 or smooth_l1",
+        )
         require(
             0 < self.updates_per_frame <= 64,
             f"{prefix}.updates_per_frame",
@@ -212,12 +227,19 @@ FLOWS: dict[str, type] = {"double_gyre": DoubleGyreConfig}
 AGENTS: dict[str, type] = {"sac": SACConfig}
 
 
+def run_dir(resume: str | None, fresh: str) -> str:
+    """Hydra's run folder: the folder being resumed (which must exist), else a fresh one."""
+    if not resume:
+        return fresh
+    if not Path(resume).is_dir():
+        raise ConfigError("resume", resume, "an existing training run folder")
+    return resume
+
+
 def register() -> None:
     """Put the schemas into Hydra's ConfigStore (the yaml files in conf/ extend them)."""
     # conf/train.yaml: a resumed run writes into its own folder, its Hydra files aside.
-    OmegaConf.register_new_resolver(
-        "run_dir", lambda resume, fresh: resume if resume else fresh, replace=True
-    )
+    OmegaConf.register_new_resolver("run_dir", run_dir, replace=True)
     OmegaConf.register_new_resolver(
         "hydra_subdir", lambda resume: ".hydra/resumed" if resume else ".hydra", replace=True
     )

@@ -200,7 +200,9 @@ class Interrupt:
         self.signum: int | None = None
 
     def __enter__(self) -> Interrupt:
-        self._previous = {s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)}
+        self._previous = {
+            s: signal.signal(s, self._handle) for s in (signal.SIGINT, signal.SIGTERM)
+        }
         return self
 
     def _handle(self, signum, frame) -> None:

@@ -218,3 +218,24 @@ def test_time_limit_counts_steps_exactly():
     assert data.shape[-1] == 20  # 2.0 / 0.1 steps, despite float round-off in t
     assert math.isclose(float(data["next", "time"][0, -1]), 2.0, rel_tol=1e-5)
     assert (data["next", "outcome"][:, -1] == TIMED_OUT).all()
+
+
+def test_running_state_restores_every_agent_exactly():
+    env = make_env(DoubleGyre(), n=8, random_start_fraction=1.0)
+    td = env.reset()
+    for _ in range(30):  # some agents end and are released again on the way
+        td["action"] = torch.rand(8, 2) * 2 - 1
+        td = env.step_and_maybe_reset(td)[1]
+    saved, rng = env.running_state(), env.generator.get_state()
+    for key in ("position", "time", "E_propel", "episode_return"):
+        torch.testing.assert_close(saved[key], td[key])
+
+    fresh = make_env(DoubleGyre(), n=8, random_start_fraction=1.0)
+    fresh.restore(saved)
+    fresh.generator.set_state(rng)
+    again = fresh.reset()
+    for key in ("position", "time", "E_propel", "episode_return", "observation"):
+        torch.testing.assert_close(again[key], td[key])
+    assert not again["done"].any()
+    # the next full reset draws new agents again
+    assert not torch.equal(fresh.reset()["position"], again["position"])

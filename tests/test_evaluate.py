@@ -42,3 +42,18 @@ def test_naive_agent_against_a_uniform_current_pays_for_it():
         0.5 * float(u_propel.square().sum()) * 10.0, rel=1e-5
     )
     assert float(with_current["E_total"][-1]) == pytest.approx(0.5 * 0.2**2 * 10.0, rel=1e-5)
+
+
+def test_a_policy_with_nan_actions_is_reported_not_scored():
+    from migration.agents.sac import make_actor
+    from migration.envs import MigrationEnv, TaskParams
+    from migration.evaluate import evaluate_policy
+    from migration.flows import DoubleGyre
+
+    env = MigrationEnv(DoubleGyre(), TaskParams(), num_agents=1)
+    actor = make_actor(env.observation_size, env.action_spec_unbatched, [8])
+    with torch.no_grad():
+        for param in actor.parameters():
+            param.fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match="NaN"):
+        evaluate_policy(env, actor, {"name": "double_gyre"})

@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 import torch
 
 from tests.conftest import ROOT, TINY_TRAIN, run_module
@@ -48,16 +49,16 @@ def finished(run_dir):
     return last["progress"], buffer_size, rows, metrics
 
 
-def uninterrupted(tmp_path_factory, _cache={}):
-    if "run" not in _cache:
-        run_dir = tmp_path_factory.mktemp("whole") / "run"
-        result = run_module("migration.train", *RUN, f"hydra.run.dir={run_dir}")
-        assert result.returncode == 0, result.stderr[-2000:]
-        _cache["run"] = finished(run_dir)
-    return _cache["run"]
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """What an uninterrupted run of RUN ends with."""
+    run_dir = tmp_path_factory.mktemp("whole") / "run"
+    result = run_module("migration.train", *RUN, f"hydra.run.dir={run_dir}")
+    assert result.returncode == 0, result.stderr[-2000:]
+    return finished(run_dir)
 
 
-def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path, tmp_path_factory):
+def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path, reference):
     run_dir = tmp_path / "run"
     process = start(run_dir)
     wait_for_checkpoint(run_dir, process)
@@ -72,7 +73,7 @@ def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path, tmp_path_facto
     result = run_module("migration.train", f"resume={run_dir}")
     assert result.returncode == 0, result.stderr[-2000:]
     progress, buffer_size, rows, metrics = finished(run_dir)
-    ref_progress, ref_buffer_size, ref_rows, ref_metrics = uninterrupted(tmp_path_factory)
+    ref_progress, ref_buffer_size, ref_rows, ref_metrics = reference
     assert progress["frames"] == ref_progress["frames"] == 8192
     assert progress["updates"] == ref_progress["updates"]
     assert buffer_size == ref_buffer_size == 8192
@@ -80,7 +81,7 @@ def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path, tmp_path_facto
     assert metrics == ref_metrics
 
 
-def test_sigkill_leaves_loadable_files_and_resume_finishes(tmp_path, tmp_path_factory):
+def test_sigkill_leaves_loadable_files_and_resume_finishes(tmp_path, reference):
     run_dir = tmp_path / "run"
     process = start(run_dir)
     wait_for_checkpoint(run_dir, process)
@@ -99,19 +100,19 @@ def test_sigkill_leaves_loadable_files_and_resume_finishes(tmp_path, tmp_path_fa
     result = run_module("migration.train", f"resume={run_dir}")
     assert result.returncode == 0, result.stderr[-2000:]
     progress, buffer_size, rows, metrics = finished(run_dir)
-    ref_progress, ref_buffer_size, ref_rows, ref_metrics = uninterrupted(tmp_path_factory)
+    ref_progress, ref_buffer_size, ref_rows, ref_metrics = reference
     assert progress["frames"] == ref_progress["frames"]
     assert buffer_size == ref_buffer_size
     assert rows == ref_rows
     assert metrics == ref_metrics
 
 
-def test_same_seed_gives_identical_runs(tmp_path, tmp_path_factory):
+def test_same_seed_gives_identical_runs(tmp_path, reference):
     run_dir = tmp_path / "again"
     result = run_module("migration.train", *RUN, f"hydra.run.dir={run_dir}")
     assert result.returncode == 0, result.stderr[-2000:]
     _, _, rows, metrics = finished(run_dir)
-    _, _, ref_rows, ref_metrics = uninterrupted(tmp_path_factory)
+    _, _, ref_rows, ref_metrics = reference
     assert rows == ref_rows and metrics == ref_metrics
 
 

@@ -125,6 +125,17 @@ BAD_CONFIGS = [
     ("agent.gamma=1.5", "agent.gamma"),
     ("agent.hidden_sizes=[0]", "agent.hidden_sizes"),
     ("flow=no_such_flow", "flow"),
+    ("flow.omega=-1", "flow.omega"),
+    ("env.num_agents=0", "env.num_agents"),
+    ("env.start=[2.0]", "env.start"),
+    ("env.random_start_fraction=1.5", "env.random_start_fraction"),
+    ("agent=no_such_agent", "agent"),
+    ("agent.lr=0", "agent.lr"),
+    ("agent.batch_size=0", "agent.batch_size"),
+    ("agent.max_alpha=0.0001", "agent.max_alpha"),
+    ("train.total_frames=0", "train.total_frames"),
+    ("device=tpu", "device"),
+    ("resume=/nonexistent/run", "resume"),
 ]
 
 

@@ -57,8 +57,9 @@ def make_loss(actor, qvalue, cfg: Any) -> tuple[SACLoss, SoftUpdate]:
         actor_network=actor,
         qvalue_network=qvalue,
         num_qvalue_nets=2,
-        loss_function="l2",
+        loss_function=cfg.loss_function,
         alpha_init=cfg.alpha_init,
+        max_alpha=cfg.max_alpha,
         target_entropy=cfg.target_entropy,
         delay_qvalue=True,
     )
