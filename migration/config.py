@@ -61,6 +61,7 @@ class EnvConfig:
     out_of_domain_reward: float = -10.0
     timeout_reward: float = -5.0
     random_start_fraction: float = 0.75  # training only: share of releases drawn over the domain
+    random_start_time: float = 0.0  # those start at t ~ U[0, this * t_max)
     observe_goal: bool = True
     observe_phase: bool = False  # cos and sin of the phase of a time-periodic flow
 
@@ -99,6 +100,12 @@ class EnvConfig:
             f"{prefix}.random_start_fraction",
             self.random_start_fraction,
             "0 <= fraction <= 1",
+        )
+        require(
+            0 <= self.random_start_time < 1,
+            f"{prefix}.random_start_time",
+            self.random_start_time,
+            "0 <= fraction of t_max < 1",
         )
 
 

@@ -9,6 +9,6 @@ gamma: 0.99
 tau: 0.005
 batch_size: 256
 buffer_size: 1000000
-alpha_init: 1.0
+alpha_init: 0.005
 target_entropy: -2.0
 updates_per_frame: 0.0625

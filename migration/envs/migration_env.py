@@ -49,6 +49,7 @@ class TaskParams:
     out_of_domain_reward: float = -10.0  # r_s when the agent leaves the domain (eq. 3)
     timeout_reward: float = -5.0  # r_h when t >= t_max (eq. 5)
     random_start_fraction: float = 0.0  # share of resets released uniformly over the domain
+    random_start_time: float = 0.0  # those releases start at t ~ U[0, this * t_max)
     observe_goal: bool = True  # append the normalised vector to the goal to the observation
     observe_phase: bool = False  # append (cos, sin) of the phase of a time-periodic flow
 
@@ -147,13 +148,16 @@ class MigrationEnv(EnvBase):
             parts.extend([torch.cos(phase), torch.sin(phase)])
         return torch.cat(parts, dim=-1)
 
-    def _release_points(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Release positions ``[N, 2]`` and whether each is the task's start ``[N, 1]``."""
+    def _release_points(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Release positions ``[N, 2]``, times ``[N, 1]`` and whether each is the task's start
+        (at t = 0) rather than a random point and time ``[N, 1]``."""
         n = self.num_agents
-        uniform = torch.rand(n, 2, generator=self.generator, device=self.device) * self.domain
-        draw = torch.rand(n, 1, generator=self.generator, device=self.device)
-        at_start = draw >= self.task.random_start_fraction
-        return torch.where(at_start, self.start, uniform), at_start
+        draw = torch.rand(n, 4, generator=self.generator, device=self.device)
+        at_start = draw[:, :1] >= self.task.random_start_fraction
+        pos = torch.where(at_start, self.start, draw[:, 1:3] * self.domain)
+        latest = self.task.random_start_time * self.task.t_max
+        t = torch.where(at_start, 0.0, draw[:, 3:] * latest)
+        return pos, t, at_start
 
     # ----------------------------------------------------------------------------- state
     def running_state(self) -> TensorDictBase:
@@ -185,8 +189,7 @@ class MigrationEnv(EnvBase):
 
     def _fresh_agents(self) -> TensorDictBase:
         """Newly released agents, all N of them."""
-        pos, at_start = self._release_points()
-        t = torch.zeros(self.num_agents, 1, device=self.device)
+        pos, t, at_start = self._release_points()
         u_fluid = self.flow.velocity(pos, t.squeeze(-1))
         zeros1 = torch.zeros_like(t)
         return TensorDict(
