@@ -273,13 +273,16 @@ def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[
         prune(checkpoints, "buffer-*", keep=buffer_dir)
         progress.last_checkpoint = progress.frames
 
+    batch_frames = cfg.env.num_agents * cfg.train.steps_per_batch
     remaining = cfg.train.total_frames - progress.frames
     collector = Collector(
         env,
         actor,
-        frames_per_batch=cfg.env.num_agents * cfg.train.steps_per_batch,
-        total_frames=max(remaining, 1),
-        init_random_frames=max(cfg.train.init_random_frames - progress.frames, 0),
+        frames_per_batch=batch_frames,
+        total_frames=whole_batches(max(remaining, 1), batch_frames),
+        init_random_frames=whole_batches(
+            max(cfg.train.init_random_frames - progress.frames, 0), batch_frames
+        ),
         device=cfg.device,
         auto_register_policy_transforms=False,
     )
@@ -360,6 +363,11 @@ def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[
     if progress.last_checkpoint != progress.frames:
         checkpoint()
     return evaluate_run(run_dir)
+
+
+def whole_batches(frames: int, batch_frames: int) -> int:
+    """``frames`` rounded up to whole collector batches (the collector rounds so, too)."""
+    return -(-frames // batch_frames) * batch_frames
 
 
 def restore(state, actor, loss, optimizers, env, buffer, checkpoints: Path) -> None:

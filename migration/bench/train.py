@@ -53,12 +53,13 @@ def main(argv: list[str] | None = None) -> None:
         return float(row[key]) if row[key] not in ("", "None") else math.nan
 
     print(f"run folder: {run_dir}")
-    print("first solved evaluation:" if solved else "never solved; best evaluation:")
+    print("first solved evaluation:" if solved else "never solved; the best evaluation:")
+    at = "solved" if solved else "best"
     report(
         [
             Record("train/seconds_to_solved", seconds, "s"),
-            Record("train/frames_to_solved", number("frames"), "frames"),
-            Record("train/updates_to_solved", number("updates"), "updates"),
+            Record(f"train/frames_at_{at}", number("frames"), "frames"),
+            Record(f"train/updates_at_{at}", number("updates"), "updates"),
             Record("train/return", number("return"), ""),
             Record("train/arrival_time", number("arrival_time"), "t"),
             Record("train/energy_ratio", number("energy_ratio"), ""),
