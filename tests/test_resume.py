@@ -157,3 +157,14 @@ def test_a_file_that_is_not_a_checkpoint_is_refused(tiny_run, tmp_path):
     ):
         assert result.returncode != 0
         assert "is not a migration checkpoint" in result.stderr, result.stderr[-2000:]
+
+
+def test_resume_refuses_to_change_what_the_run_trained(tiny_run):
+    for override, field in (
+        ("flow.A=0.2", "flow.A"),
+        ("env.observe_goal=false", "env.observe_goal"),
+    ):
+        result = run_module("migration.train", f"resume={tiny_run}", override)
+        assert result.returncode != 0
+        assert field in result.stderr and "resumed run keeps its config" in result.stderr
+        assert "Traceback" not in result.stderr
