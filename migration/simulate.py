@@ -34,7 +34,16 @@ from migration.flows.lbm import (
 from migration.flows.lbm.observables import snapshot_figure
 from migration.io import save_torch_atomic, savefig_atomic, write_json_atomic, write_text_atomic
 
-AVERAGED = ("nusselt_hot", "nusselt_cold", "nusselt_volume", "reynolds", "kinetic_energy")
+AVERAGED = (
+    "nusselt_hot",
+    "nusselt_cold",
+    "nusselt_volume",
+    "nusselt_hot_flux",
+    "nusselt_cold_flux",
+    "reynolds",
+    "kinetic_energy",
+    "temperature_mean",
+)
 
 ConfigStore.instance().store(group="flow", name="rayleigh_benard_schema", node=RayleighBenardConfig)
 

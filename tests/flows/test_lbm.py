@@ -103,8 +103,12 @@ def test_conductive_state_below_onset_stays_at_rest(dtype):
     ny = solver.shape[0]
     linear = 0.5 - (torch.arange(ny, dtype=torch.float64) + 0.5) / ny  # T = 1/2 - y
     torch.testing.assert_close(solver.temperature().double().mean(1), linear, atol=1e-4, rtol=0)
-    for value in solver.nusselt().values():
-        assert value == pytest.approx(1.0, abs=2e-3)
+    nu = solver.nusselt()
+    for name in ("hot", "cold", "volume"):
+        assert nu[name] == pytest.approx(1.0, abs=2e-3)
+    for name in ("hot_flux", "cold_flux"):  # the link exchange: within 0.5% of alpha dT/H
+        assert nu[name] == pytest.approx(1.0, abs=5e-3)
+    assert abs(solver.temperature_mean()) < 1e-4
 
 
 def _moving_state(shape, dtype, seed=2):
@@ -190,10 +194,13 @@ def test_nusselt_at_ra_1e5_matches_the_reference():
     for t in range(70, 101, 2):  # steady from t ~ 60
         solver.advance_to(float(t))
         samples.append(solver.nusselt())
-    mean = {k: statistics.fmean(s[k] for s in samples) for k in ("hot", "cold", "volume")}
+    names = ("hot", "cold", "volume", "hot_flux", "cold_flux")
+    mean = {k: statistics.fmean(s[k] for s in samples) for k in names}
     for value in mean.values():
         assert value == pytest.approx(3.92, rel=0.02)
     assert max(mean.values()) / min(mean.values()) - 1 < 0.02
+    # steady: the heat in through the bottom is the heat out through the top
+    assert mean["hot_flux"] == pytest.approx(mean["cold_flux"], rel=1e-3)
 
 
 def test_guard_stops_an_unstable_run_naming_its_parameters():

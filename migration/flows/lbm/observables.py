@@ -44,6 +44,42 @@ def nusselt(temp: Tensor, uy_ff: Tensor, ra: float, pr: float) -> dict[str, floa
     return {"hot": float(hot), "cold": float(cold), "volume": float(volume)}
 
 
+def wall_flux_nusselt(
+    leaving_bottom: Tensor,
+    leaving_top: Tensor,
+    weight: float,
+    alpha_lu: float,
+    height_lu: float,
+) -> dict[str, float]:
+    """Nusselt numbers from the heat the lattice exchanges through the walls in one step.
+
+    At an anti-bounce-back wall the population entering the fluid is
+    ``2 w T_wall - g*_out``, so the net heat into the fluid through the bottom link of a
+    node is ``2 w T_hot - 2 g*_down`` and out through the top ``2 g*_up - 2 w T_cold``
+    (lattice units, per node and step). Collision conserves ``T`` and the side walls pass
+    nothing, so these are exactly the rates at which the cell's heat content changes:
+    their time averages balance in a statistically steady state.
+
+    Args:
+        leaving_bottom: post-collision ``g*`` of the downward population in row 0, ``[nx]``.
+        leaving_top: post-collision ``g*`` of the upward population in row ``ny - 1``, ``[nx]``.
+        weight: the D2Q5 weight of the vertical populations.
+        alpha_lu: thermal diffusivity, lattice units.
+        height_lu: the cell height ``H`` in node spacings (``ny``).
+
+    Returns:
+        ``hot_flux``, ``cold_flux``: the heat flux through the bottom and the top wall over
+        the conductive flux ``alpha dT / H`` (``dT = 1``).
+    """
+    conductive = alpha_lu / height_lu
+    into_bottom = 2.0 * weight * T_HOT - 2.0 * leaving_bottom
+    out_of_top = 2.0 * leaving_top - 2.0 * weight * T_COLD
+    return {
+        "hot_flux": float(into_bottom.double().mean()) / conductive,
+        "cold_flux": float(out_of_top.double().mean()) / conductive,
+    }
+
+
 def kinetic_energy(ux_ff: Tensor, uy_ff: Tensor) -> float:
     """Mean kinetic energy per unit mass ``<|u|^2> / 2``, free-fall units."""
     return float(0.5 * (ux_ff.square() + uy_ff.square()).mean())

@@ -10,7 +10,12 @@ from torch import Tensor
 from migration.flows.lbm.config import RayleighBenardConfig, validate
 from migration.flows.lbm.guards import check_resolution, check_stability
 from migration.flows.lbm.lattice import PaddedLayout
-from migration.flows.lbm.observables import kinetic_energy, nusselt, reynolds
+from migration.flows.lbm.observables import (
+    kinetic_energy,
+    nusselt,
+    reynolds,
+    wall_flux_nusselt,
+)
 from migration.flows.lbm.stencils import D2Q5, D2Q9
 from migration.flows.lbm.step import (
     StepParameters,
@@ -161,9 +166,26 @@ class RayleighBenardSolver:
     # --- observables ----------------------------------------------------------------------
 
     def nusselt(self) -> dict[str, float]:
-        """Instantaneous Nu: ``{"hot", "cold", "volume"}`` (see :func:`observables.nusselt`)."""
+        """Instantaneous Nu: ``{"hot", "cold", "volume", "hot_flux", "cold_flux"}``.
+
+        ``hot``, ``cold``, ``volume``: :func:`observables.nusselt` (temperature gradients at
+        the walls, convective flux in the volume); ``hot_flux``, ``cold_flux``: the heat the
+        lattice exchanges through the walls (:func:`observables.wall_flux_nusselt`).
+        """
         ux, uy = self.velocity_ff()
-        return nusselt(self.temperature(), uy, self.cfg.ra, self.cfg.pr)
+        values = nusselt(self.temperature(), uy, self.cfg.ra, self.cfg.pr)
+        up, down = D2Q5.velocities.index((0, 1)), D2Q5.velocities.index((0, -1))
+        g_post = self.g_post
+        leaving_bottom, leaving_top = g_post[down][0], g_post[up][-1]
+        weight, ny = D2Q5.weights[up], self.shape[0]
+        values.update(
+            wall_flux_nusselt(leaving_bottom, leaving_top, weight, self.units.alpha_lu, ny)
+        )
+        return values
+
+    def temperature_mean(self) -> float:
+        """Mean temperature over the cell, free-fall units (0 for a symmetric state)."""
+        return float(self.temperature().double().mean())
 
     def reynolds(self) -> float:
         """Instantaneous ``Re = U_rms H / nu``."""
@@ -183,6 +205,9 @@ class RayleighBenardSolver:
             "nusselt_hot": nu["hot"],
             "nusselt_cold": nu["cold"],
             "nusselt_volume": nu["volume"],
+            "nusselt_hot_flux": nu["hot_flux"],
+            "nusselt_cold_flux": nu["cold_flux"],
+            "temperature_mean": self.temperature_mean(),
             "reynolds": self.reynolds(),
             "kinetic_energy": self.kinetic_energy(),
         }
