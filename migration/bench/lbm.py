@@ -19,8 +19,10 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 
 import torch
+from torch import Tensor
 
 from migration.bench.records import Record, report
 from migration.flows.lbm.lattice import PaddedLayout
@@ -38,7 +40,10 @@ ROUNDS = 10
 
 
 def copy_bandwidth(nbytes: int, repeats: int, device: torch.device) -> float:
-    """Bytes per second of ``dst.copy_(src)``, counting the read and the write."""
+    """Bytes per second of ``dst.copy_(src)``, two float32 buffers of ``nbytes`` each.
+
+    Counts the read and the write; the best of ``repeats`` copies.
+    """
     src = torch.rand(nbytes // 4, device=device)
     dst = torch.empty_like(src)
     best = float("inf")
@@ -51,13 +56,16 @@ def copy_bandwidth(nbytes: int, repeats: int, device: torch.device) -> float:
     return 2 * src.numel() * 4 / best
 
 
-def _parameters(shape: tuple[int, int], dtype: torch.dtype, device: torch.device):
+def _parameters(shape: tuple[int, int], dtype: torch.dtype, device: torch.device) -> Tensor:
+    """The step's parameters ``[9]`` at Ra = 1e8 with ``ny`` nodes across the height."""
     ny, _ = shape
     units = LatticeUnits(ra=1e8, pr=0.71, resolution=ny, mach=0.1)
     return StepParameters.from_units(units).as_tensor(dtype, device)
 
 
-def _random_planes(shape, dtype, device) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+def _random_planes(
+    shape: tuple[int, int], dtype: torch.dtype, device: torch.device
+) -> tuple[list[Tensor], list[Tensor]]:
     """9 + 5 populations ``[ny, nx]`` of a moving state, seeded."""
     generator = torch.Generator().manual_seed(0)
     f = [1e-3 * torch.randn(*shape, generator=generator, dtype=dtype) for _ in range(9)]
@@ -65,7 +73,9 @@ def _random_planes(shape, dtype, device) -> tuple[list[torch.Tensor], list[torch
     return [p.to(device) for p in f], [p.to(device) for p in g]
 
 
-def _best_rate(advance, nodes: int, steps: int, device: torch.device) -> float:
+def _best_rate(
+    advance: Callable[[int], None], nodes: int, steps: int, device: torch.device
+) -> float:
     """Best MLUPS over :data:`ROUNDS` rounds of ``advance(n)`` (after a warm-up)."""
     advance(3)  # compile and warm up
     per_round = max(1, steps // ROUNDS)
@@ -79,7 +89,9 @@ def _best_rate(advance, nodes: int, steps: int, device: torch.device) -> float:
     return best
 
 
-def reference_mlups(step, shape, dtype, device, steps: int) -> float:
+def reference_mlups(
+    step: Callable, shape: tuple[int, int], dtype: torch.dtype, device: torch.device, steps: int
+) -> float:
     """MLUPS of ``step`` (:func:`lbm_step` or compiled) on an ``[ny, nx]`` Ra = 1e8 state."""
     params = _parameters(shape, dtype, device)
     state = _random_planes(shape, dtype, device)
@@ -92,7 +104,9 @@ def reference_mlups(step, shape, dtype, device, steps: int) -> float:
     return _best_rate(advance, shape[0] * shape[1], steps, device)
 
 
-def fused_mlups(step, layout: PaddedLayout, dtype, device, steps: int) -> float:
+def fused_mlups(
+    step: Callable, layout: PaddedLayout, dtype: torch.dtype, device: torch.device, steps: int
+) -> float:
     """MLUPS of ``step`` (:func:`fused_step` or compiled), two states swapped each step."""
     shape = (layout.ny, layout.nx)
     params = _parameters(shape, dtype, device)

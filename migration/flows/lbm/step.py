@@ -10,8 +10,9 @@ Two forms of the same physics:
   reference, also used to read the fields of a state;
 * :func:`fused_step` on the flat haloed planes of :class:`PaddedLayout`, written into a
   second set of planes (the two are swapped between steps): every streamed read is a plain
-  offset load, the walls are ``torch.where`` on precomputed masks, and ``torch.compile``
-  turns the whole step into one loop over the nodes (:func:`compiled_fused_step`).
+  offset load, the walls are ``torch.where`` on precomputed side masks and on comparisons
+  of the node index (bottom and top rows), and ``torch.compile`` turns the whole step into
+  one loop over the nodes (:func:`compiled_fused_step`).
 """
 
 from __future__ import annotations
