@@ -15,18 +15,8 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
-
-class ConfigError(ValueError):
-    """A config value outside its allowed range; the message names the field."""
-
-    def __init__(self, key: str, value: Any, allowed: str):
-        super().__init__(f"{key}={value!r} is not allowed: {allowed}")
-        self.key = key
-
-
-def require(ok: bool, key: str, value: Any, allowed: str) -> None:
-    if not ok:
-        raise ConfigError(key, value, allowed)
+from migration.flows.lbm.config import RayleighBenardConfig
+from migration.validation import require
 
 
 # --------------------------------------------------------------------------------- flows
@@ -238,8 +228,7 @@ def run_dir(resume: str | None, fresh: str) -> str:
     """Hydra's run folder: the folder being resumed (which must exist), else a fresh one."""
     if not resume:
         return fresh
-    if not Path(resume).is_dir():
-        raise ConfigError("resume", resume, "an existing training run folder")
+    require(Path(resume).is_dir(), "resume", resume, "an existing training run folder")
     return resume
 
 
@@ -254,6 +243,8 @@ def register() -> None:
     store.store(name="train_schema", node=TrainConfig)
     store.store(group="flow", name="double_gyre_schema", node=DoubleGyreConfig)
     store.store(group="agent", name="sac_schema", node=SACConfig)
+    # known to the flow group so that flow=rayleigh_benard composes and is refused by name
+    store.store(group="flow", name="rayleigh_benard_schema", node=RayleighBenardConfig)
 
 
 def flow_domain(flow_cfg: Any) -> tuple[float, float]:

@@ -46,6 +46,7 @@ from migration.envs import ARRIVED, OUTCOME_NAMES, MigrationEnv, TaskParams
 from migration.evaluate import evaluate_policy, evaluate_run, is_solved, make_eval_env
 from migration.flows import Flow, make_flow
 from migration.io import write_text_atomic
+from migration.validation import ConfigError
 
 # What the SAC loss reads from a transition; the rest of the tensordict is not stored.
 TRANSITION_KEYS = (
@@ -425,14 +426,18 @@ def load_run(run_dir: Path, checkpoint: str = "best.pt") -> tuple[schema.TrainCo
 def resumed_config(config: schema.TrainConfig) -> schema.TrainConfig:
     """The stored config of the run named by ``resume``, with the overrides a resume accepts."""
     run_dir = Path(config.resume)
-    if not (run_dir / "checkpoints" / "last.pt").is_file():
-        raise schema.ConfigError("resume", str(run_dir), "a training run folder with a checkpoint")
+    has_checkpoint = (run_dir / "checkpoints" / "last.pt").is_file()
+    schema.require(
+        has_checkpoint, "resume", str(run_dir), "a training run folder with a checkpoint"
+    )
     overridden = [o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task]
     for key in overridden:
-        if key not in RESUME_OVERRIDES and not key.startswith("hydra."):
-            raise schema.ConfigError(
-                key, "(overridden)", f"a resumed run keeps its config; only {RESUME_OVERRIDES}"
-            )
+        schema.require(
+            key in RESUME_OVERRIDES or key.startswith("hydra."),
+            key,
+            "(overridden)",
+            f"a resumed run keeps its config; only {RESUME_OVERRIDES}",
+        )
     stored = load_config(run_dir)
     stored.resume = config.resume
     stored.debug = config.debug
@@ -451,7 +456,7 @@ def main(cfg: DictConfig) -> dict[str, Any] | None:
         schema.validate(config)
         run_dir = Path(HydraConfig.get().runtime.output_dir)
         metrics = train(config, run_dir, resume=bool(config.resume))
-    except (schema.ConfigError, CheckpointError, TrainingError, FileNotFoundError) as error:
+    except (ConfigError, CheckpointError, TrainingError, FileNotFoundError) as error:
         if config.debug:
             raise
         print(f"error: {error}", file=sys.stderr)

@@ -5,13 +5,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from migration.validation import ConfigError, require
+
+__all__ = ["ConfigError", "RayleighBenardConfig", "validate"]
+
 MIN_RESOLUTION = 8  # nodes across H: below this the walls' boundary layers cannot exist
 MAX_MACH = 0.3  # free-fall velocity over c_s: beyond, compressibility errors grow as Ma^2
 MIN_BOUNDARY_LAYER_NODES = 3.0  # nodes across the thermal boundary layer delta = H / (2 Nu)
-
-
-class ConfigError(ValueError):
-    """A configuration value out of its allowed range; the message is one line."""
 
 
 @dataclass
@@ -76,5 +76,4 @@ def validate(cfg: RayleighBenardConfig) -> None:
         ("noise", cfg.noise >= 0, ">= 0"),
     ]
     for field, ok, allowed in checks:
-        if not ok:
-            raise ConfigError(f"flow.{field}={getattr(cfg, field)!r} is invalid: must be {allowed}")
+        require(ok, f"flow.{field}", getattr(cfg, field), allowed)
