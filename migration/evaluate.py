@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from migration.agents.naive import naive_trajectory, trajectory_energies
 from migration.envs import ARRIVED, OUTCOME_NAMES, MigrationEnv
 from migration.io import write_json_atomic
+from migration.plots import write_double_gyre_figures
+from migration.runs import load_run, task_params
 
 
 def angle_correlation(u_propel: torch.Tensor, u_fluid: torch.Tensor) -> float:
@@ -124,9 +127,6 @@ def is_solved(metrics: dict[str, Any], solved) -> bool:
 
 def evaluate_run(run_dir: str | Path, checkpoint: str = "best.pt") -> dict[str, Any]:
     """Evaluate a training run's checkpoint; write ``eval/metrics.json`` and the figures."""
-    from migration.plots import write_double_gyre_figures
-    from migration.train import load_run
-
     run_dir = Path(run_dir)
     cfg, flow, actor = load_run(run_dir, checkpoint)
     env = make_eval_env(cfg, flow)
@@ -140,15 +140,11 @@ def evaluate_run(run_dir: str | Path, checkpoint: str = "best.pt") -> dict[str, 
 
 def make_eval_env(cfg, flow) -> MigrationEnv:
     """One agent per evaluation episode, all released at the task's start."""
-    from migration.train import task_params
-
     task = task_params(cfg.env, random_start_fraction=0.0)
     return MigrationEnv(flow, task, num_agents=cfg.eval.episodes, device=cfg.device, seed=cfg.seed)
 
 
 def flow_description(cfg) -> dict:
-    from dataclasses import asdict
-
     return asdict(cfg.flow)
 
 

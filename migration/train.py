@@ -17,7 +17,7 @@ import math
 import signal
 import sys
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,7 @@ from torchrl.record.loggers.tensorboard import TensorboardLogger
 from tqdm import tqdm
 
 from migration import config as schema
-from migration.agents.sac import make_actor, make_loss, make_optimizers, make_qvalue, sac_update
+from migration.agents.sac import make_loss, make_optimizers, sac_update
 from migration.checkpoint import (
     CheckpointError,
     load_buffer,
@@ -42,10 +42,11 @@ from migration.checkpoint import (
     save_buffer,
     save_checkpoint,
 )
-from migration.envs import ARRIVED, OUTCOME_NAMES, MigrationEnv, TaskParams
+from migration.envs import ARRIVED, OUTCOME_NAMES, MigrationEnv
 from migration.evaluate import evaluate_policy, evaluate_run, is_solved, make_eval_env
-from migration.flows import Flow, make_flow
+from migration.flows import make_flow
 from migration.io import write_text_atomic
+from migration.runs import load_config, make_agent, task_params
 from migration.validation import ConfigError
 
 # What the SAC loss reads from a transition; the rest of the tensordict is not stored.
@@ -79,20 +80,6 @@ schema.register()
 
 class TrainingError(RuntimeError):
     """Training cannot go on (a non-finite loss, a checkpoint that does not fit)."""
-
-
-def task_params(env_cfg: schema.EnvConfig, **overrides: Any) -> TaskParams:
-    """The environment's task from the ``env`` config node (``num_agents`` aside)."""
-    names = {f.name for f in fields(TaskParams)}
-    values = {k: v for k, v in asdict(env_cfg).items() if k in names}
-    values.update(start=tuple(env_cfg.start), goal=tuple(env_cfg.goal), **overrides)
-    return TaskParams(**values)
-
-
-def make_agent(cfg: schema.TrainConfig, env: MigrationEnv):
-    actor = make_actor(env.observation_size, env.action_spec_unbatched, cfg.agent.hidden_sizes)
-    qvalue = make_qvalue(env.observation_size, env.action_spec.shape[-1], cfg.agent.hidden_sizes)
-    return actor.to(env.device), qvalue.to(env.device)
 
 
 @dataclass
@@ -399,28 +386,6 @@ def non_finite_message(progress: Progress, checkpoints: Path) -> str:
         f"(frame {progress.frames}); the last good checkpoint is kept in {checkpoints}. "
         "Try a lower agent.lr or another seed."
     )
-
-
-def load_config(run_dir: Path) -> schema.TrainConfig:
-    """The typed config a run folder was trained with (``.hydra/config.yaml``)."""
-    path = Path(run_dir) / ".hydra" / "config.yaml"
-    if not path.is_file():
-        raise FileNotFoundError(f"{run_dir} is not a training run folder: no {path}")
-    raw = OmegaConf.load(path)
-    base = schema.TrainConfig(
-        flow=schema.FLOWS[raw.flow.name](), agent=schema.AGENTS[raw.agent.name]()
-    )
-    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(base), raw))
-
-
-def load_run(run_dir: Path, checkpoint: str = "best.pt") -> tuple[schema.TrainConfig, Flow, Any]:
-    """Config, flow and trained actor of a run folder."""
-    cfg = load_config(run_dir)
-    flow = make_flow(cfg.flow)
-    probe = MigrationEnv(flow, task_params(cfg.env), num_agents=1, device=cfg.device)
-    actor, _ = make_agent(cfg, probe)
-    actor.load_state_dict(load_checkpoint(Path(run_dir) / "checkpoints" / checkpoint)["actor"])
-    return cfg, flow, actor
 
 
 def resumed_config(config: schema.TrainConfig) -> schema.TrainConfig:
