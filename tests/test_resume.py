@@ -168,3 +168,38 @@ def test_resume_refuses_to_change_what_the_run_trained(tiny_run):
         assert result.returncode != 0
         assert field in result.stderr and "resumed run keeps its config" in result.stderr
         assert "Traceback" not in result.stderr
+
+
+def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
+    from omegaconf import OmegaConf
+    from tensordict import TensorDict
+
+    from migration import config as schema
+    from migration import train as training
+
+    real_update, calls = training.sac_update, {"n": 0}
+
+    def update_that_diverges(loss, optimizers, batch):
+        calls["n"] += 1
+        out = real_update(loss, optimizers, batch)
+        if calls["n"] > 40:  # after the first checkpoint
+            out = TensorDict({k: torch.full_like(v, float("nan")) for k, v in out.items()}, [])
+        return out
+
+    monkeypatch.setattr(training, "sac_update", update_that_diverges)
+    overrides = [o for o in RUN if not o.startswith("eval.")] + [
+        "train.checkpoint_every_frames=1024"
+    ]
+    cfg = OmegaConf.merge(
+        OmegaConf.structured(
+            schema.TrainConfig(flow=schema.DoubleGyreConfig(), agent=schema.SACConfig())
+        ),
+        OmegaConf.from_dotlist(overrides),
+    )
+    cfg = OmegaConf.to_object(cfg)
+    cfg.eval.figures = False
+    with pytest.raises(training.TrainingError, match="NaN or infinite"):
+        training.train(cfg, tmp_path / "run")
+    last = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
+    assert 0 < last["progress"]["updates"] <= 40
+    assert all(torch.isfinite(v).all() for v in last["actor"].values())
