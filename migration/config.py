@@ -15,6 +15,7 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
+from migration.envs import TaskParams
 from migration.flows.lbm.config import RayleighBenardConfig
 from migration.validation import require
 
@@ -37,23 +38,13 @@ class DoubleGyreConfig:
 
 # --------------------------------------------------------------------------------- task
 @dataclass
-class EnvConfig:
-    """The migration task (paper Sec. II); see :class:`migration.envs.TaskParams`."""
+class EnvConfig(TaskParams):
+    """The migration task (:class:`migration.envs.TaskParams`, paper Sec. II) for training."""
 
     num_agents: int = 128  # agents stepped together in one batched environment
-    start: list[float] = field(default_factory=lambda: [2.0, 1.0])
+    start: list[float] = field(default_factory=lambda: [2.0, 1.0])  # lists, as OmegaConf wants
     goal: list[float] = field(default_factory=lambda: [0.25, 0.8])
-    propel_max: float = 0.1  # bound on each component of u_propel
-    dt: float = 0.1
-    t_max: float = 20.0
-    time_bonus: float = 1.0  # epsilon of eq. 5
-    arrival_radius: float = 0.05  # delta_0 of eq. 5
-    out_of_domain_reward: float = -10.0
-    timeout_reward: float = -5.0
-    random_start_fraction: float = 0.75  # training only: share of releases drawn over the domain
-    random_start_time: float = 0.0  # those start at t ~ U[0, this * t_max)
-    observe_goal: bool = True
-    observe_phase: bool = False  # cos and sin of the phase of a time-periodic flow
+    random_start_fraction: float = 0.75  # exploring starts; evaluation always uses 0
 
     def check(self, domain: tuple[float, float], prefix: str = "env") -> None:
         length, height = domain

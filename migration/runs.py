@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, fields
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -17,8 +17,7 @@ from migration.flows import Flow, make_flow
 
 def task_params(env_cfg: schema.EnvConfig, **overrides: Any) -> TaskParams:
     """The environment's task from the ``env`` config node (``num_agents`` aside)."""
-    names = {f.name for f in fields(TaskParams)}
-    values = {k: v for k, v in asdict(env_cfg).items() if k in names}
+    values = {f.name: getattr(env_cfg, f.name) for f in fields(TaskParams)}
     values.update(start=tuple(env_cfg.start), goal=tuple(env_cfg.goal), **overrides)
     return TaskParams(**values)
 

@@ -43,10 +43,6 @@ class Flow(nn.Module):
         """Fluid temperature at N points, shape ``[N]``; flows without one have none."""
         raise NotImplementedError(f"{type(self).__name__} has no temperature field")
 
-    @property
-    def has_temperature(self) -> bool:
-        return type(self).temperature is not Flow.temperature
-
     def inside(self, pos: torch.Tensor) -> torch.Tensor:
         """Whether each of N positions ``[N, 2]`` lies in the closed domain; bool ``[N]``."""
         x, y = pos.unbind(-1)
