@@ -108,6 +108,9 @@ class SACConfig:
     loss_function: str = "l2"  # critic loss: l2 or smooth_l1
     updates_per_frame: float = 1.0  # gradient updates per environment frame (agent step)
     n_steps: int = 1  # n-step TD targets (TorchRL's MultiStep); 1 is plain SAC
+    # The TD target stops at a timeout as at any other end: time is in the observation, so
+    # t = t_max is a terminal state of the task (Pardo et al. 2018), not a cut-off to bootstrap.
+    timeout_is_terminal: bool = True
 
     def check(self, prefix: str = "agent") -> None:
         sizes = list(self.hidden_sizes)

@@ -63,6 +63,9 @@ def make_loss(actor, qvalue, cfg: Any) -> tuple[SACLoss, SoftUpdate]:
         target_entropy=cfg.target_entropy,
         delay_qvalue=True,
     )
+    if cfg.timeout_is_terminal:
+        # the TD target reads "done" (arrived, left or timed out) instead of "terminated"
+        loss.set_keys(terminated="done")
     loss.make_value_estimator(gamma=cfg.gamma)
     return loss, SoftUpdate(loss, tau=cfg.tau)
 

@@ -1,0 +1,54 @@
+"""The SAC loss: what its TD target bootstraps from."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Bounded
+
+from migration import config as schema
+from migration.agents.sac import make_actor, make_loss, make_qvalue
+
+OBSERVATION_SIZE, BATCH = 7, 32
+
+
+def transitions(terminated: bool, truncated: bool) -> TensorDict:
+    """A replay batch whose every transition ends its episode as asked."""
+    generator = torch.Generator().manual_seed(0)
+
+    def flag(value: bool) -> torch.Tensor:
+        return torch.full((BATCH, 1), value)
+
+    return TensorDict(
+        observation=torch.randn(BATCH, OBSERVATION_SIZE, generator=generator),
+        action=torch.rand(BATCH, 2, generator=generator) * 2 - 1,
+        next=TensorDict(
+            observation=torch.randn(BATCH, OBSERVATION_SIZE, generator=generator),
+            reward=torch.full((BATCH, 1), -5.0),
+            done=flag(terminated or truncated),
+            terminated=flag(terminated),
+            truncated=flag(truncated),
+            batch_size=[BATCH],
+        ),
+        batch_size=[BATCH],
+    )
+
+
+def critic_loss(timeout_is_terminal: bool, batch: TensorDict) -> float:
+    torch.manual_seed(0)  # same networks, same sampled next actions
+    cfg = schema.SACConfig(hidden_sizes=[16], timeout_is_terminal=timeout_is_terminal)
+    actor = make_actor(OBSERVATION_SIZE, Bounded(-1.0, 1.0, shape=(2,)), cfg.hidden_sizes)
+    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes)
+    loss, _ = make_loss(actor, qvalue, cfg)
+    return loss(batch)["loss_qvalue"].item()
+
+
+@pytest.mark.parametrize("timeout_is_terminal", [True, False])
+def test_a_timeout_ends_the_td_target_only_when_asked(timeout_is_terminal):
+    timed_out = critic_loss(timeout_is_terminal, transitions(terminated=False, truncated=True))
+    ended = critic_loss(timeout_is_terminal, transitions(terminated=True, truncated=False))
+    running = critic_loss(timeout_is_terminal, transitions(terminated=False, truncated=False))
+    assert ended != pytest.approx(running)  # the bootstrap term is not negligible here
+    if timeout_is_terminal:
+        assert timed_out == pytest.approx(ended)
+    else:
+        assert timed_out == pytest.approx(running)
