@@ -4,9 +4,9 @@ defaults:
 
 name: sac
 hidden_sizes: [64, 64]
-lr: 3.0e-4
+lr: 1.0e-3
 gamma: 0.99
-tau: 0.005
+tau: 0.05
 batch_size: 256
 buffer_size: 1000000
 alpha_init: 0.005
