@@ -52,7 +52,6 @@ def main(argv: list[str] | None = None) -> None:
     def number(key: str) -> float:
         return float(row[key]) if row[key] not in ("", "None") else math.nan
 
-    print(f"run folder: {run_dir}")
     print("first solved evaluation:" if solved else "never solved; the best evaluation:")
     at = "solved" if solved else "best"
     report(

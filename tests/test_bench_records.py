@@ -1,0 +1,30 @@
+"""Benchmark records as DESIGN.md specifies them: a JSON list of name, value, unit, limit, ratio."""
+
+import json
+import math
+
+from migration.bench.records import Record, report
+
+
+def test_records_are_written_as_strict_json(tmp_path):
+    path = tmp_path / "bench.json"
+    report(
+        [Record("lbm/mlups", 120.0, "MLUPS", 240.0), Record("train/seconds", math.nan, "s")], path
+    )
+    text = path.read_text()
+    assert "NaN" not in text  # a figure that was not measured is null, not a non-JSON NaN
+    measured, missing = json.loads(text)
+    assert measured == {
+        "name": "lbm/mlups",
+        "value": 120.0,
+        "unit": "MLUPS",
+        "limit": 240.0,
+        "ratio": 0.5,
+    }
+    assert missing == {
+        "name": "train/seconds",
+        "value": None,
+        "unit": "s",
+        "limit": None,
+        "ratio": None,
+    }
