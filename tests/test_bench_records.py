@@ -1,9 +1,10 @@
-"""Benchmark records as DESIGN.md specifies them: a JSON list of name, value, unit, limit, ratio."""
+"""JSON outputs: benchmark records as DESIGN.md specifies them, and strict JSON everywhere."""
 
 import json
 import math
 
 from migration.bench.records import Record, report
+from migration.io import write_json_atomic
 
 
 def test_records_are_written_as_strict_json(tmp_path):
@@ -27,4 +28,15 @@ def test_records_are_written_as_strict_json(tmp_path):
         "unit": "s",
         "limit": None,
         "ratio": None,
+    }
+
+
+def test_every_json_output_writes_an_unmeasured_figure_as_null(tmp_path):
+    path = write_json_atomic(
+        tmp_path / "metrics.json",
+        {"angle_correlation": math.nan, "runs": [{"ratio": math.inf}, (1.5, -math.inf)]},
+    )
+    assert json.loads(path.read_text()) == {
+        "angle_correlation": None,
+        "runs": [{"ratio": None}, [1.5, None]],
     }

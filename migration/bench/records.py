@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -23,9 +22,7 @@ class Record:
         return None if not self.limit else self.value / self.limit
 
     def as_dict(self) -> dict:
-        """The JSON record; a value that was not measured (NaN) is written as null."""
-        value = self.value if math.isfinite(self.value) else None
-        return {**asdict(self), "value": value, "ratio": self.ratio if value is not None else None}
+        return {**asdict(self), "ratio": self.ratio}
 
     def __str__(self) -> str:
         text = f"{self.name:<40s} {self.value:12.4g} {self.unit}"
