@@ -45,7 +45,7 @@ class EnvConfig(TaskParams):
     start: list[float] = field(default_factory=lambda: [2.0, 1.0])  # lists, as OmegaConf wants
     goal: list[float] = field(default_factory=lambda: [0.25, 0.8])
     random_start_fraction: float = 0.75  # exploring starts; evaluation always uses 0
-    random_start_time: float = 0.5  # ... released at t ~ U[0, 10): every phase of the gyres
+    random_start_time: float = 0.5  # ... at t ~ U[0, 0.5 t_max): one gyre period at t_max 20
     time_bonus: float = 2.0  # epsilon of eq. 5 (the paper leaves it unstated; README, Choices)
 
     def check(self, domain: tuple[float, float], prefix: str = "env") -> None:
