@@ -23,14 +23,28 @@ from migration.plots import write_double_gyre_figures
 from migration.runs import load_run, task_params
 
 
-def angle_correlation(u_propel: torch.Tensor, u_fluid: torch.Tensor) -> float:
+def angle_correlation(
+    u_propel: torch.Tensor, u_fluid: torch.Tensor, reference: torch.Tensor | None = None
+) -> float:
     """Cross-correlation C of theta_propel and theta_fluid along a trajectory (paper eq. 9).
 
+    Eq. 9 is Pearson's correlation of two angles, so its value depends on where the angles wrap
+    around: a route heading along the branch cut scatters its angles between -pi and pi. The
+    angles are measured from ``reference`` (a direction ``[2]``; evaluation passes the direction
+    from start to goal) and wrapped to (-pi, pi], which puts the cut behind the migration and
+    makes C the same when the whole task is rotated or mirrored. ``reference=None`` measures
+    them from the +x axis, as ``atan2(v, u)``.
+
     Args:
-        u_propel, u_fluid: velocities ``[K, 2]``; angles are ``atan2(v, u)`` in (-pi, pi].
+        u_propel, u_fluid: velocities ``[K, 2]``.
     """
-    theta_p = torch.atan2(u_propel[:, 1], u_propel[:, 0]).double()
-    theta_f = torch.atan2(u_fluid[:, 1], u_fluid[:, 0]).double()
+    ref = u_fluid.new_tensor([1.0, 0.0]) if reference is None else reference.to(u_fluid)
+
+    def angle_from_reference(u: torch.Tensor) -> torch.Tensor:  # [K], in (-pi, pi]
+        cross = ref[0] * u[:, 1] - ref[1] * u[:, 0]
+        return torch.atan2(cross, u @ ref).double()
+
+    theta_p, theta_f = angle_from_reference(u_propel), angle_from_reference(u_fluid)
     dp, df = theta_p - theta_p.mean(), theta_f - theta_f.mean()
     denom = dp.square().mean().sqrt() * df.square().mean().sqrt()
     return float((dp * df).mean() / denom) if denom > 0 else float("nan")
@@ -90,6 +104,7 @@ def evaluate_policy(
         for ep in smart
     ]
     arrived = [ep["arrived"] for ep in smart]
+    heading = env.goal - env.start  # [2], the reference direction of the angles in eq. 9
 
     def mean(values: list[float]) -> float | None:
         return float(sum(values) / len(values)) if values else None
@@ -107,6 +122,12 @@ def evaluate_policy(
         "E_total_smart": mean([float(ep["E_total"][-1]) for ep in smart]),
         "E_total_naive": mean([float(ep["E_total"][-1]) for ep in naive]),
         "angle_correlation": mean(
+            [
+                angle_correlation(ep["propel_velocity"], ep["fluid_velocity"], heading)
+                for ep in smart
+            ]
+        ),
+        "angle_correlation_lab_frame": mean(
             [angle_correlation(ep["propel_velocity"], ep["fluid_velocity"]) for ep in smart]
         ),
         "return": mean([ep["return"] for ep in smart]),

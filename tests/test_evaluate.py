@@ -25,6 +25,44 @@ def test_angle_correlation_of_unrelated_directions_is_small():
     assert abs(angle_correlation(a, b)) < 0.03
 
 
+def leftward_route(samples: int = 400) -> tuple[torch.Tensor, torch.Tensor]:
+    """Fluid heading left (angles pi - 0.1 ... pi + 0.5) and a propulsion turned 0.3 rad from it."""
+    gen = torch.Generator().manual_seed(1)
+    theta_f = math.pi - 0.1 + 0.6 * torch.rand(samples, generator=gen)
+    theta_p = theta_f - 0.3
+
+    def unit(theta: torch.Tensor) -> torch.Tensor:
+        return torch.stack([torch.cos(theta), torch.sin(theta)], -1)
+
+    return 0.1 * unit(theta_p), 0.3 * unit(theta_f)
+
+
+def test_angle_correlation_does_not_change_when_the_task_is_mirrored_or_rotated():
+    u_propel, u_fluid = leftward_route()
+    heading = torch.tensor([-1.75, -0.2])  # (2, 1) -> (0.25, 0.8)
+    c = angle_correlation(u_propel, u_fluid, heading)
+    assert c == pytest.approx(1.0)  # the propulsion follows the current at a fixed angle
+    mirror = torch.tensor([-1.0, 1.0])  # x -> -x
+    assert angle_correlation(u_propel * mirror, u_fluid * mirror, heading * mirror) == (
+        pytest.approx(c, abs=1e-9)
+    )
+    turn = torch.tensor([[0.0, -1.0], [1.0, 0.0]])  # +90 degrees
+    assert angle_correlation(u_propel @ turn.T, u_fluid @ turn.T, heading @ turn.T) == (
+        pytest.approx(c, abs=1e-9)
+    )
+
+
+def test_lab_frame_angle_correlation_breaks_on_a_route_along_the_branch_cut():
+    u_propel, u_fluid = leftward_route()
+    # the same motion measured from +x: angles wrap between -pi and pi and C collapses,
+    # while the mirrored task (heading right, away from the cut) keeps it
+    lab = angle_correlation(u_propel, u_fluid)
+    mirror = torch.tensor([-1.0, 1.0])
+    lab_mirrored = angle_correlation(u_propel * mirror, u_fluid * mirror)
+    assert lab < 0.5
+    assert lab_mirrored == pytest.approx(1.0)
+
+
 def test_naive_agent_in_still_fluid_spends_half_speed_squared_times_time():
     start, goal = torch.tensor([2.0, 1.0]), torch.tensor([0.25, 0.8])
     traj = naive_trajectory(UniformFlow((0.0, 0.0)), start, goal, total_time=10.0, dt=0.1)

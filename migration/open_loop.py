@@ -1,0 +1,107 @@
+"""The open-loop reference of a training run: the best return a schedule of actions reaches.
+
+``python -m migration.open_loop <run dir>`` searches, with the cross-entropy method and the
+run's own flow and reward, for the propulsion schedule from the task's start with the highest
+return (:mod:`migration.agents.open_loop`), starting from the actions of the run's best policy
+(``--from-scratch``: from zero thrust). It writes ``<run dir>/open_loop/metrics.json`` (the keys
+of ``eval/metrics.json``), ``schedule.pt``, ``search.csv`` and the double-gyre figures, and
+prints them beside the policy's own evaluation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm import tqdm
+
+from migration.agents.open_loop import OpenLoopPolicy, SearchSettings, cross_entropy_search
+from migration.envs import MigrationEnv
+from migration.evaluate import evaluate_policy, flow_description, make_eval_env, rollout_smart
+from migration.io import save_torch_atomic, write_json_atomic, write_text_atomic
+from migration.plots import write_double_gyre_figures
+from migration.runs import load_run, task_params
+
+
+def open_loop_reference(
+    run_dir: str | Path, settings: SearchSettings, from_scratch: bool = False, progress: bool = True
+) -> dict[str, Any]:
+    """Search the run's best open-loop schedule; write and return its metrics."""
+    run_dir = Path(run_dir)
+    cfg, flow, actor = load_run(run_dir)
+    torch.set_num_threads(cfg.train.threads)
+    initial = None
+    if not from_scratch:
+        policy_episode = rollout_smart(make_eval_env(cfg, flow), actor)[0]
+        initial = policy_episode["propel_velocity"] / cfg.env.propel_max  # [K', 2] in [-1, 1]
+    task = task_params(cfg.env, random_start_fraction=0.0)
+    search_env = MigrationEnv(flow, task, settings.population, device=cfg.device, seed=cfg.seed)
+    bar = tqdm(total=settings.iterations, desc="open-loop search", disable=not progress)
+
+    def report(iteration: int, record: dict[str, float]) -> None:
+        bar.update(1)
+        bar.set_postfix(best=f"{record['best_return']:.3f}", arrived=record["arrived"])
+
+    result = cross_entropy_search(search_env, settings, initial=initial, progress=report)
+    bar.close()
+
+    env = make_eval_env(cfg, flow)
+    metrics, smart, naive = evaluate_policy(
+        env, OpenLoopPolicy(result.schedule, task.dt), flow_description(cfg)
+    )
+    out = run_dir / "open_loop"
+    write_json_atomic(out / "metrics.json", metrics)
+    save_torch_atomic(out / "schedule.pt", {"schedule": result.schedule, "dt": task.dt})
+    table = io.StringIO()
+    writer = csv.DictWriter(table, fieldnames=list(result.history[0]))
+    writer.writeheader()
+    writer.writerows(result.history)
+    write_text_atomic(out / "search.csv", table.getvalue())
+    if cfg.eval.figures:
+        write_double_gyre_figures(out, flow, smart[0], naive[0], run_dir / "no-episodes", cfg)
+    return metrics
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m migration.open_loop", description=__doc__)
+    parser.add_argument("run_dir", help="a training run folder (holds .hydra/ and checkpoints/)")
+    defaults = SearchSettings()
+    parser.add_argument("--iterations", type=int, default=defaults.iterations)
+    parser.add_argument("--population", type=int, default=defaults.population)
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--from-scratch", action="store_true", help="ignore the run's policy")
+    args = parser.parse_args(argv)
+    settings = SearchSettings(
+        iterations=args.iterations,
+        population=args.population,
+        elites=max(1, args.population // 10),
+        seed=args.seed,
+    )
+    for name in ("iterations", "population"):
+        if getattr(settings, name) < 1:
+            parser.error(f"--{name} must be >= 1")
+    try:
+        metrics = open_loop_reference(args.run_dir, settings, args.from_scratch)
+    except (FileNotFoundError, ValueError, RuntimeError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(1) from None
+    policy_metrics = Path(args.run_dir) / "eval" / "metrics.json"
+    policy = json.loads(policy_metrics.read_text()) if policy_metrics.is_file() else {}
+    print(f"{'':>28s} {'open loop':>12s} {'policy':>12s}")
+    for key in ("success_rate", "arrival_time", "return", "energy_ratio", "angle_correlation"):
+        print(f"{key:>28s} {_fmt(metrics.get(key)):>12s} {_fmt(policy.get(key)):>12s}")
+    print(f"written to {Path(args.run_dir) / 'open_loop'}")
+
+
+def _fmt(value: Any) -> str:
+    return f"{value:.4g}" if isinstance(value, float) else str(value)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,41 @@
+"""The open-loop reference: replaying a schedule and the cross-entropy search on the real reward."""
+
+import pytest
+import torch
+
+from migration.agents.open_loop import OpenLoopPolicy, SearchSettings, cross_entropy_search
+from migration.evaluate import evaluate_policy
+from tests.test_env import UniformFlow, make_env
+
+STILL_WATER = dict(start=(1.0, 0.5), goal=(0.5, 0.5), t_max=10.0, dt=0.1)
+
+
+def test_a_replayed_schedule_moves_the_agent_as_the_kinematics_say():
+    env = make_env(UniformFlow((0.02, 0.0)), n=1, start=(1.0, 0.5), goal=(0.2, 0.5), t_max=1.0)
+    schedule = torch.zeros(10, 2)
+    schedule[:5, 1] = 1.0  # up for five steps, then down for five
+    schedule[5:, 1] = -0.5
+    data = env.rollout(10, OpenLoopPolicy(schedule, env.task.dt))
+    position = data["next", "position"][0]  # [10, 2]
+    # x drifts with the current; y: 5 steps at +0.1, then 5 at -0.05
+    torch.testing.assert_close(position[-1], torch.tensor([1.0 + 10 * 0.1 * 0.02, 0.525]))
+    torch.testing.assert_close(position[4, 1], torch.tensor(0.55))
+
+
+def test_search_in_still_water_finds_the_straight_dash_and_scores_it_as_evaluation_does():
+    settings = SearchSettings(population=64, elites=8, iterations=12, seed=0)
+    env = make_env(n=settings.population, **STILL_WATER)
+    result = cross_entropy_search(env, settings)
+    # the fastest arrival: 0.45 to cover at 0.1 per time unit, t = 4.5, return ~ 5.5 + 45 * 0.02
+    metrics, smart, _ = evaluate_policy(
+        make_env(n=1, **STILL_WATER), OpenLoopPolicy(result.schedule, 0.1), {}
+    )
+    assert metrics["success_rate"] == 1.0
+    assert metrics["arrival_time"] <= 5.5
+    assert metrics["return"] == pytest.approx(result.score, abs=1e-4)
+    assert result.history[-1]["elite_mean_return"] > result.history[0]["elite_mean_return"]
+
+
+def test_search_refuses_an_env_of_the_wrong_size():
+    with pytest.raises(ValueError, match="population"):
+        cross_entropy_search(make_env(n=3, **STILL_WATER), SearchSettings(population=4, elites=2))
