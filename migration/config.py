@@ -100,6 +100,7 @@ class SACConfig:
     name: str = "sac"
     hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])  # ReLU MLP, actor and Q
     lr: float = 3e-4  # Adam, actor, critics and alpha
+    lr_final: float | None = None  # if set, lr falls to this along a cosine over train.total_frames
     gamma: float = 0.99
     tau: float = 0.005  # soft target update rate
     batch_size: int = 256
@@ -123,6 +124,12 @@ class SACConfig:
             "one or more layer widths in 1..4096",
         )
         require(0 < self.lr < 1, f"{prefix}.lr", self.lr, "0 < lr < 1")
+        require(
+            self.lr_final is None or 0 < self.lr_final <= self.lr,
+            f"{prefix}.lr_final",
+            self.lr_final,
+            f"null or 0 < lr_final <= lr={self.lr}",
+        )
         require(0 < self.gamma < 1, f"{prefix}.gamma", self.gamma, "0 < gamma < 1")
         require(0 < self.tau <= 1, f"{prefix}.tau", self.tau, "0 < tau <= 1")
         require(self.batch_size >= 1, f"{prefix}.batch_size", self.batch_size, ">= 1")

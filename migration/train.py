@@ -33,7 +33,13 @@ from torchrl.record.loggers.tensorboard import TensorboardLogger
 from tqdm import tqdm
 
 from migration import config as schema
-from migration.agents.sac import make_loss, make_optimizers, sac_update
+from migration.agents.sac import (
+    learning_rate,
+    make_loss,
+    make_optimizers,
+    sac_update,
+    set_learning_rate,
+)
 from migration.checkpoint import (
     CheckpointError,
     load_buffer,
@@ -295,6 +301,9 @@ def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[
 
             if progress.frames >= cfg.train.init_random_frames:
                 progress.updates_owed += batch.numel() * cfg.agent.updates_per_frame
+                fraction = progress.frames / cfg.train.total_frames
+                lr = learning_rate(cfg.agent.lr, cfg.agent.lr_final, fraction)
+                set_learning_rate(optimizers, lr)  # from progress alone, so resuming keeps it
                 for _ in range(int(progress.updates_owed)):
                     losses = sac_update(loss, optimizers, buffer.sample())
                     target_updater.step()
@@ -304,6 +313,7 @@ def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[
                         raise TrainingError(non_finite_message(progress, checkpoints))
                     for key, value in losses.items():
                         scalars.add(f"train/{key}", value, progress.frames)
+                    scalars.add("train/lr", lr, progress.frames)
                 progress.updates_owed -= int(progress.updates_owed)
 
             solved = False

@@ -6,7 +6,7 @@ from tensordict import TensorDict
 from torchrl.data import Bounded
 
 from migration import config as schema
-from migration.agents.sac import make_actor, make_loss, make_qvalue
+from migration.agents.sac import learning_rate, make_actor, make_loss, make_qvalue
 
 OBSERVATION_SIZE, BATCH = 7, 32
 
@@ -52,3 +52,11 @@ def test_a_timeout_ends_the_td_target_only_when_asked(timeout_is_terminal):
         assert timed_out == pytest.approx(ended)
     else:
         assert timed_out == pytest.approx(running)
+
+
+def test_learning_rate_is_constant_or_falls_along_a_cosine_to_its_final_value():
+    assert learning_rate(1e-3, None, 0.7) == 1e-3
+    assert learning_rate(1e-3, 1e-4, 0.0) == pytest.approx(1e-3)
+    assert learning_rate(1e-3, 1e-4, 0.5) == pytest.approx(5.5e-4)
+    assert learning_rate(1e-3, 1e-4, 1.0) == pytest.approx(1e-4)
+    assert learning_rate(1e-3, 1e-4, 1.3) == pytest.approx(1e-4)  # resumed past the end

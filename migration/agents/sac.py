@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -77,6 +78,19 @@ def make_optimizers(loss: SACLoss, lr: float) -> dict[str, torch.optim.Optimizer
         "qvalue": torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=lr),
         "alpha": torch.optim.Adam([loss.log_alpha], lr=lr),
     }
+
+
+def learning_rate(lr: float, lr_final: float | None, progress: float) -> float:
+    """``lr`` at ``progress`` in [0, 1] of training: constant, or a cosine from lr to lr_final."""
+    if lr_final is None:
+        return lr
+    return lr_final + 0.5 * (lr - lr_final) * (1 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
+
+
+def set_learning_rate(optimizers: dict[str, torch.optim.Optimizer], lr: float) -> None:
+    for optimizer in optimizers.values():
+        for group in optimizer.param_groups:
+            group["lr"] = lr
 
 
 def sac_update(
