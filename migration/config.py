@@ -169,7 +169,9 @@ class TrainLoopConfig:
     init_random_frames: int = 10_000  # uniformly random actions before learning starts
     eval_every_frames: int = 10_000  # deterministic evaluation from env.start, and best.pt
     checkpoint_every_frames: int = 20_000  # last.pt
-    stop_when_solved: bool = False  # stop at the first evaluation that meets `solved`
+    # stop at the first evaluation that meets `solved` and evaluate that policy (solved.pt);
+    # otherwise train to total_frames and evaluate best.pt, the best evaluation return
+    stop_when_solved: bool = False
     threads: int = 2  # torch intra-op threads
 
     def check(self, prefix: str = "train") -> None:

@@ -152,6 +152,7 @@ def evaluate_run(run_dir: str | Path, checkpoint: str = "best.pt") -> dict[str, 
     cfg, flow, actor = load_run(run_dir, checkpoint)
     env = make_eval_env(cfg, flow)
     metrics, smart, naive = evaluate_policy(env, actor, flow_description(cfg))
+    metrics["checkpoint"] = checkpoint
     out = run_dir / "eval"
     write_json_atomic(out / "metrics.json", metrics)
     if cfg.eval.figures:
@@ -172,7 +173,9 @@ def flow_description(cfg) -> dict:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.evaluate", description=__doc__)
     parser.add_argument("run_dir", help="a training run folder (holds .hydra/ and checkpoints/)")
-    parser.add_argument("--checkpoint", default="best.pt", choices=["best.pt", "last.pt"])
+    parser.add_argument(
+        "--checkpoint", default="best.pt", choices=["best.pt", "last.pt", "solved.pt"]
+    )
     args = parser.parse_args(argv)
     try:
         metrics = evaluate_run(args.run_dir, args.checkpoint)

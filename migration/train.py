@@ -96,6 +96,7 @@ class Progress:
     updates: int = 0  # gradient updates taken
     updates_owed: float = 0.0  # fractional updates carried to the next batch
     best_return: float = -math.inf  # best evaluation return so far (best.pt)
+    first_solved: int | None = None  # frames at the first evaluation that met `solved` (solved.pt)
     last_eval: int = 0  # frames at the last evaluation
     last_checkpoint: int = 0  # frames at the last checkpoint
 
@@ -333,6 +334,11 @@ def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[
                     save_checkpoint(
                         checkpoints / "best.pt", {"actor": actor.state_dict(), "metrics": metrics}
                     )
+                if solved and progress.first_solved is None:
+                    progress.first_solved = progress.frames
+                    save_checkpoint(
+                        checkpoints / "solved.pt", {"actor": actor.state_dict(), "metrics": metrics}
+                    )
                 evaluations.add(metrics)
                 bar.set_postfix(
                     eval_return=f"{metrics['return']:.2f}",
@@ -360,7 +366,13 @@ def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[
     collector.shutdown()
     if progress.last_checkpoint != progress.frames:
         checkpoint()
-    return evaluate_run(run_dir)
+    return evaluate_run(run_dir, final_checkpoint(cfg, progress))
+
+
+def final_checkpoint(cfg: schema.TrainConfig, progress: Progress) -> str:
+    """The policy the end of training evaluates: the first to meet the bar when training stops
+    there (``train.stop_when_solved``), else the best evaluation return (the paper's choice)."""
+    return "solved.pt" if cfg.train.stop_when_solved and progress.first_solved else "best.pt"
 
 
 def whole_batches(frames: int, batch_frames: int) -> int:
@@ -442,7 +454,7 @@ def main(cfg: DictConfig) -> dict[str, Any] | None:
         f"{k}={metrics[k]:.3g}" if isinstance(metrics[k], float) else f"{k}={metrics[k]}"
         for k in ("success_rate", "arrival_time", "return", "energy_ratio", "angle_correlation")
     )
-    print(f"evaluation of best.pt: {summary}\nrun folder: {run_dir}")
+    print(f"evaluation of {metrics['checkpoint']}: {summary}\nrun folder: {run_dir}")
     return metrics
 
 
