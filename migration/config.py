@@ -164,14 +164,14 @@ class SACConfig:
 # --------------------------------------------------------------------------------- run
 @dataclass
 class TrainLoopConfig:
-    total_frames: int = 300_000  # environment frames (agent steps, summed over agents)
+    total_frames: int = 600_000  # environment frames (agent steps, summed over agents)
     steps_per_batch: int = 10  # batched env steps per collector batch (frames = this x agents)
     init_random_frames: int = 10_000  # uniformly random actions before learning starts
     eval_every_frames: int = 10_000  # deterministic evaluation from env.start, and best.pt
     checkpoint_every_frames: int = 20_000  # last.pt
     # stop at the first evaluation that meets `solved` and evaluate that policy (solved.pt);
     # otherwise train to total_frames and evaluate best.pt, the best evaluation return
-    stop_when_solved: bool = False
+    stop_when_solved: bool = True
     threads: int = 2  # torch intra-op threads
 
     def check(self, prefix: str = "train") -> None:

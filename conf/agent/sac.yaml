@@ -3,7 +3,7 @@ defaults:
   - sac_schema
 
 name: sac
-hidden_sizes: [64, 64]
+hidden_sizes: [256, 256]
 lr: 1.0e-3
 gamma: 0.99
 tau: 0.05
