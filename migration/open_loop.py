@@ -64,7 +64,7 @@ def open_loop_reference(
     writer.writerows(result.history)
     write_text_atomic(out / "search.csv", table.getvalue())
     if cfg.eval.figures:
-        write_double_gyre_figures(out, flow, smart[0], naive[0], run_dir / "no-episodes", cfg)
+        write_double_gyre_figures(out, flow, smart[0], naive[0], None, cfg)
     return metrics
 
 

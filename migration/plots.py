@@ -155,9 +155,13 @@ def figure_training(episodes: dict[str, np.ndarray], window: int = 100):
 
 
 def write_double_gyre_figures(
-    out: Path, flow: Flow, smart: Trajectory, naive: Trajectory, episodes_csv: Path, cfg
+    out: Path, flow: Flow, smart: Trajectory, naive: Trajectory, episodes_csv: Path | None, cfg
 ) -> list[Path]:
-    """All five double-gyre figures of the paper into ``out``; returns their paths."""
+    """The paper's double-gyre figures into ``out``; returns their paths.
+
+    The training curve needs ``episodes_csv`` (a run's ``episodes.csv``); without it, or
+    before the file exists, the other four are drawn.
+    """
     start, goal = tuple(cfg.env.start), tuple(cfg.env.goal)
     figures = {
         "Fig-DG_trajectory.png": figure_trajectory(flow, smart, start, goal),
@@ -167,7 +171,7 @@ def write_double_gyre_figures(
             flow, smart, start, goal, propulsion=True
         ),
     }
-    if Path(episodes_csv).is_file():
+    if episodes_csv is not None and Path(episodes_csv).is_file():
         figures["Fig-DG-training.png"] = figure_training(read_episodes(episodes_csv))
     paths = []
     for name, fig in figures.items():
