@@ -43,3 +43,34 @@ def tiny_run(tmp_path_factory) -> Path:
     result = run_module("migration.train", *TINY_TRAIN, f"hydra.run.dir={run_dir}")
     assert result.returncode == 0, result.stderr[-3000:]
     return run_dir
+
+
+@pytest.fixture(scope="session")
+def carried_run(tmp_path_factory) -> Path:
+    """A tiny run whose goal lies on the path the current carries every agent along.
+
+    Propulsion is 1e-4 against a current of about 0.2, so every policy arrives; with a loose bar
+    the first evaluation meets it and training stops there (``train.stop_when_solved``).
+    """
+    import torch
+
+    from migration.flows.double_gyre import DoubleGyre
+
+    flow, position, dt = DoubleGyre(), torch.tensor([[0.2, 0.8]]), 0.1
+    for k in range(5):
+        position = position + dt * flow.velocity(position, torch.tensor([k * dt]))
+    goal = [round(float(v), 4) for v in position[0]]
+    run_dir = tmp_path_factory.mktemp("carried") / "run"
+    result = run_module(
+        "migration.train",
+        *TINY_TRAIN,
+        "env.start=[0.2,0.8]",
+        f"env.goal=[{goal[0]},{goal[1]}]",
+        "env.propel_max=1e-4",
+        "solved.max_energy_ratio=100",
+        "solved.min_angle_correlation=-1",
+        "train.stop_when_solved=true",
+        f"hydra.run.dir={run_dir}",
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    return run_dir

@@ -1,10 +1,13 @@
 """The open-loop reference: replaying a schedule and the cross-entropy search on the real reward."""
 
+import json
+
 import pytest
 import torch
 
 from migration.agents.open_loop import OpenLoopPolicy, SearchSettings, cross_entropy_search
 from migration.evaluate import evaluate_policy
+from tests.conftest import run_module
 from tests.test_env import UniformFlow, make_env
 
 STILL_WATER = dict(start=(1.0, 0.5), goal=(0.5, 0.5), t_max=10.0, dt=0.1)
@@ -39,3 +42,26 @@ def test_search_in_still_water_finds_the_straight_dash_and_scores_it_as_evaluati
 def test_search_refuses_an_env_of_the_wrong_size():
     with pytest.raises(ValueError, match="population"):
         cross_entropy_search(make_env(n=3, **STILL_WATER), SearchSettings(population=4, elites=2))
+
+
+def test_open_loop_command_writes_metrics_schedule_and_figures_of_a_run(carried_run):
+    result = run_module(
+        "migration.open_loop", str(carried_run), "--iterations", "3", "--population", "32"
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    out = carried_run / "open_loop"
+    metrics = json.loads((out / "metrics.json").read_text())
+    policy = json.loads((carried_run / "eval" / "metrics.json").read_text())
+    assert set(metrics) >= set(policy) - {"checkpoint"}
+    assert metrics["success_rate"] == 1.0
+    saved = torch.load(out / "schedule.pt", weights_only=True)
+    assert saved["schedule"].shape[-1] == 2 and saved["dt"] == pytest.approx(0.1)
+    assert len((out / "search.csv").read_text().splitlines()) == 1 + 3
+    assert (out / "Fig-DG_trajectory.png").stat().st_size > 10_000
+    assert "open loop" in result.stdout
+
+
+def test_open_loop_command_names_a_missing_run_folder(tmp_path):
+    result = run_module("migration.open_loop", str(tmp_path / "nowhere"))
+    assert result.returncode == 1
+    assert "nowhere" in result.stderr and "Traceback" not in result.stderr

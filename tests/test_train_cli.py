@@ -149,28 +149,8 @@ def test_bad_config_fails_fast_naming_the_field(override, field, tmp_path):
     assert not (tmp_path / "run" / "checkpoints").exists()
 
 
-def test_stop_when_solved_keeps_and_evaluates_the_first_policy_that_meets_the_bar(tmp_path):
-    from migration.flows.double_gyre import DoubleGyre
-
-    # a goal on the path the current carries every agent along (propulsion 1e-4 << flow 0.2),
-    # so the first evaluation arrives whatever the policy does
-    flow, position, dt = DoubleGyre(), torch.tensor([[0.2, 0.8]]), 0.1
-    for k in range(5):
-        position = position + dt * flow.velocity(position, torch.tensor([k * dt]))
-    goal = [round(float(v), 4) for v in position[0]]
-    run_dir = tmp_path / "solved"
-    result = run_module(
-        "migration.train",
-        *TINY_TRAIN,
-        "env.start=[0.2,0.8]",
-        f"env.goal=[{goal[0]},{goal[1]}]",
-        "env.propel_max=1e-4",
-        "solved.max_energy_ratio=100",
-        "solved.min_angle_correlation=-1",
-        "train.stop_when_solved=true",
-        f"hydra.run.dir={run_dir}",
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
+def test_stop_when_solved_keeps_and_evaluates_the_first_policy_that_meets_the_bar(carried_run):
+    run_dir = carried_run
     solved = torch.load(run_dir / "checkpoints" / "solved.pt", weights_only=True)
     assert solved["metrics"]["solved"] and solved["metrics"]["frames"] == 1024  # first eval
     last = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=True)
