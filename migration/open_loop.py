@@ -80,12 +80,13 @@ def main(argv: list[str] | None = None) -> None:
     settings = SearchSettings(
         iterations=args.iterations,
         population=args.population,
-        elites=max(1, args.population // 10),
+        elites=max(2, args.population // 10),
         seed=args.seed,
     )
-    for name in ("iterations", "population"):
-        if getattr(settings, name) < 1:
-            parser.error(f"--{name} must be >= 1")
+    if settings.iterations < 1:
+        parser.error(f"--iterations must be >= 1, not {settings.iterations}")
+    if settings.population < 2:
+        parser.error(f"--population must be >= 2, not {settings.population}")
     try:
         metrics = open_loop_reference(args.run_dir, settings, args.from_scratch)
     except (FileNotFoundError, ValueError, RuntimeError) as error:

@@ -120,8 +120,8 @@ def cross_entropy_search(
         raise ValueError(
             f"env.num_agents={env.num_agents} must equal population={settings.population}"
         )
-    if not 1 <= settings.elites <= settings.population:
-        raise ValueError(f"elites={settings.elites} must lie in 1..population")
+    if not 2 <= settings.elites <= settings.population:
+        raise ValueError(f"elites={settings.elites} must lie in 2..population")
     task = env.task
     steps = math.ceil(task.t_max / task.dt - 1e-6)
     joints = max(2, math.ceil(task.t_max / settings.knot_spacing) + 1)
