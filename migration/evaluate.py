@@ -183,7 +183,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(1) from None
     for key, value in metrics.items():
-        print(f"{key:>18s}: {value}")
+        print(f"{key:>28s}: {value}")
 
 
 if __name__ == "__main__":
