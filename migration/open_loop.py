@@ -26,7 +26,7 @@ from migration.envs import MigrationEnv
 from migration.evaluate import evaluate_policy, flow_description, make_eval_env, rollout_smart
 from migration.io import save_torch_atomic, write_json_atomic, write_text_atomic
 from migration.plots import write_double_gyre_figures
-from migration.runs import load_run, task_params
+from migration.runs import load_run
 
 
 def open_loop_reference(
@@ -36,11 +36,12 @@ def open_loop_reference(
     run_dir = Path(run_dir)
     cfg, flow, actor = load_run(run_dir)
     torch.set_num_threads(cfg.train.threads)
+    eval_env = make_eval_env(cfg, flow)  # every agent released at the task's start
+    task = eval_env.task
     initial = None
     if not from_scratch:
-        policy_episode = rollout_smart(make_eval_env(cfg, flow), actor)[0]
-        initial = policy_episode["propel_velocity"] / cfg.env.propel_max  # [K', 2] in [-1, 1]
-    task = task_params(cfg.env, random_start_fraction=0.0)
+        policy_episode = rollout_smart(eval_env, actor)[0]
+        initial = policy_episode["propel_velocity"] / task.propel_max  # [K', 2] in [-1, 1]
     search_env = MigrationEnv(flow, task, settings.population, device=cfg.device, seed=cfg.seed)
     bar = tqdm(total=settings.iterations, desc="open-loop search", disable=not progress)
 
@@ -51,9 +52,8 @@ def open_loop_reference(
     result = cross_entropy_search(search_env, settings, initial=initial, progress=report)
     bar.close()
 
-    env = make_eval_env(cfg, flow)
     metrics, smart, naive = evaluate_policy(
-        env, OpenLoopPolicy(result.schedule, task.dt), flow_description(cfg)
+        eval_env, OpenLoopPolicy(result.schedule, task.dt), flow_description(cfg)
     )
     out = run_dir / "open_loop"
     write_json_atomic(out / "metrics.json", metrics)

@@ -372,7 +372,8 @@ def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[
 def final_checkpoint(cfg: schema.TrainConfig, progress: Progress) -> str:
     """The policy the end of training evaluates: the first to meet the bar when training stops
     there (``train.stop_when_solved``), else the best evaluation return (the paper's choice)."""
-    return "solved.pt" if cfg.train.stop_when_solved and progress.first_solved else "best.pt"
+    solved = progress.first_solved is not None
+    return "solved.pt" if cfg.train.stop_when_solved and solved else "best.pt"
 
 
 def whole_batches(frames: int, batch_frames: int) -> int:
