@@ -1,4 +1,4 @@
-# python -m migration.train [overrides]; schema: migration/config.py (TrainConfig)
+# python -m migration.train [overrides]; schema: migration/schema.py (TrainConfig)
 defaults:
   - train_schema
   - flow: double_gyre

@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import TensorDictReplayBuffer
 
-from migration.io import save_torch_atomic
+from migration.atomic import save_torch_atomic
 
 CHECKPOINT_FORMAT = "migration-checkpoint-v1"
 

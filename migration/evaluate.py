@@ -17,8 +17,8 @@ import torch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from migration.agents.naive import naive_trajectory, trajectory_energies
+from migration.atomic import write_json_atomic
 from migration.envs import ARRIVED, OUTCOME_NAMES, MigrationEnv
-from migration.io import write_json_atomic
 from migration.plots import write_double_gyre_figures
 from migration.runs import load_run, task_params
 

@@ -2,7 +2,7 @@
 
 ``python -m migration.open_loop <run dir>`` searches, with the cross-entropy method and the
 run's own flow and reward, for the propulsion schedule from the task's start with the highest
-return (:mod:`migration.agents.open_loop`), starting from the actions of the run's best policy
+return (:mod:`migration.schedule_search`), starting from the actions of the run's best policy
 (``--from-scratch``: from zero thrust). It writes ``<run dir>/open_loop/metrics.json`` (the keys
 of ``eval/metrics.json``), ``schedule.pt``, ``search.csv`` and the double-gyre figures, and
 prints them beside the policy's own evaluation.
@@ -21,12 +21,12 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from migration.agents.open_loop import OpenLoopPolicy, SearchSettings, cross_entropy_search
+from migration.atomic import save_torch_atomic, write_json_atomic, write_text_atomic
 from migration.envs import MigrationEnv
 from migration.evaluate import evaluate_policy, flow_description, make_eval_env, rollout_smart
-from migration.io import save_torch_atomic, write_json_atomic, write_text_atomic
 from migration.plots import write_double_gyre_figures
 from migration.runs import load_run
+from migration.schedule_search import OpenLoopPolicy, SearchSettings, cross_entropy_search
 
 
 def open_loop_reference(

@@ -14,8 +14,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 
+from migration.atomic import savefig_atomic  # noqa: E402
 from migration.flows.base import Flow  # noqa: E402
-from migration.io import savefig_atomic  # noqa: E402
 
 Trajectory = dict[str, Any]  # as returned by migration.evaluate.rollout_smart / naive_trajectory
 

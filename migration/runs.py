@@ -8,7 +8,7 @@ from typing import Any
 
 from omegaconf import OmegaConf
 
-from migration import config as schema
+from migration import schema
 from migration.agents.sac import make_actor, make_qvalue
 from migration.checkpoint import load_checkpoint
 from migration.envs import MigrationEnv, TaskParams

@@ -25,6 +25,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from migration.atomic import save_torch_atomic, savefig_atomic, write_json_atomic, write_text_atomic
 from migration.flows.lbm import (
     ConfigError,
     RayleighBenardConfig,
@@ -32,7 +33,6 @@ from migration.flows.lbm import (
     SimulationDiverged,
 )
 from migration.flows.lbm.observables import snapshot_figure
-from migration.io import save_torch_atomic, savefig_atomic, write_json_atomic, write_text_atomic
 
 AVERAGED = (
     "nusselt_hot",

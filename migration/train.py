@@ -32,7 +32,7 @@ from torchrl.data.postprocs import MultiStep
 from torchrl.record.loggers.tensorboard import TensorboardLogger
 from tqdm import tqdm
 
-from migration import config as schema
+from migration import schema
 from migration.agents.sac import (
     learning_rate,
     make_loss,
@@ -40,6 +40,7 @@ from migration.agents.sac import (
     sac_update,
     set_learning_rate,
 )
+from migration.atomic import write_text_atomic
 from migration.checkpoint import (
     CheckpointError,
     load_buffer,
@@ -48,12 +49,11 @@ from migration.checkpoint import (
     save_buffer,
     save_checkpoint,
 )
+from migration.checks import ConfigError
 from migration.envs import ARRIVED, OUTCOME_NAMES, MigrationEnv
 from migration.evaluate import evaluate_policy, evaluate_run, is_solved, make_eval_env
 from migration.flows import make_flow
-from migration.io import write_text_atomic
 from migration.runs import load_config, make_agent, task_params
-from migration.validation import ConfigError
 
 # What the SAC loss reads from a transition; the rest of the tensordict is not stored.
 TRANSITION_KEYS = (

@@ -3,8 +3,8 @@
 import json
 import math
 
+from migration.atomic import write_json_atomic
 from migration.bench.records import Record, report
-from migration.io import write_json_atomic
 
 
 def test_records_are_written_as_strict_json(tmp_path):

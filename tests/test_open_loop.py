@@ -5,8 +5,8 @@ import json
 import pytest
 import torch
 
-from migration.agents.open_loop import OpenLoopPolicy, SearchSettings, cross_entropy_search
 from migration.evaluate import evaluate_policy
+from migration.schedule_search import OpenLoopPolicy, SearchSettings, cross_entropy_search
 from tests.conftest import run_module
 from tests.test_env import UniformFlow, make_env
 

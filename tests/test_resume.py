@@ -174,7 +174,7 @@ def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp
     from omegaconf import OmegaConf
     from tensordict import TensorDict
 
-    from migration import config as schema
+    from migration import schema
     from migration import train as training
 
     real_update, calls = training.sac_update, {"n": 0}

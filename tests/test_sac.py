@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
-from migration import config as schema
+from migration import schema
 from migration.agents.sac import learning_rate, make_actor, make_loss, make_qvalue
 
 OBSERVATION_SIZE, BATCH = 7, 32

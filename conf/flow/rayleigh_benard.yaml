@@ -1,5 +1,5 @@
 # The paper's Section IV case: 2D Rayleigh-Benard, Pr = 0.71, Ra = 1e8, L = 2H.
-# Every field is typed and documented in migration/flows/lbm/config.py.
+# Every field is typed and documented in migration/flows/lbm/rb_schema.py.
 defaults:
   - rayleigh_benard_schema
   - _self_

@@ -7,7 +7,7 @@ import importlib
 
 SUITES = {
     "lbm": "migration.bench.lbm",  # MLUPS of the Rayleigh-Benard LBM step vs the bandwidth bound
-    "train": "migration.bench.train",  # wall-clock time until the double-gyre agent meets the bar
+    "train": "migration.bench.time_to_solved",  # wall-clock until the double gyre meets the bar
 }
 
 

@@ -25,7 +25,7 @@ import torch
 from torch import Tensor
 
 from migration.bench.records import Record, report
-from migration.flows.lbm.lattice import PaddedLayout
+from migration.flows.lbm.layout import PaddedLayout
 from migration.flows.lbm.solver import DTYPES
 from migration.flows.lbm.stencils import POPULATIONS_PER_NODE
 from migration.flows.lbm.step import (

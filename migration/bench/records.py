@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from migration.io import write_json_atomic
+from migration.atomic import write_json_atomic
 
 
 @dataclass

@@ -16,7 +16,7 @@ from migration.flows.lbm import (
     SimulationDiverged,
 )
 from migration.flows.lbm.collision import collide_flow, collide_temperature
-from migration.flows.lbm.lattice import PaddedLayout
+from migration.flows.lbm.layout import PaddedLayout
 from migration.flows.lbm.stencils import D2Q5, D2Q9
 from migration.flows.lbm.step import (
     StepParameters,

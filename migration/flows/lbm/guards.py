@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import warnings
 
-from migration.flows.lbm.config import (
+from migration.flows.lbm.rb_schema import (
     MIN_BOUNDARY_LAYER_NODES,
     ConfigError,
     RayleighBenardConfig,

@@ -7,15 +7,15 @@ import math
 import torch
 from torch import Tensor
 
-from migration.flows.lbm.config import RayleighBenardConfig, validate
 from migration.flows.lbm.guards import check_resolution, check_stability
-from migration.flows.lbm.lattice import PaddedLayout
+from migration.flows.lbm.layout import PaddedLayout
 from migration.flows.lbm.observables import (
     kinetic_energy,
     nusselt,
     reynolds,
     wall_flux_nusselt,
 )
+from migration.flows.lbm.rb_schema import RayleighBenardConfig, validate
 from migration.flows.lbm.stencils import D2Q5, D2Q9
 from migration.flows.lbm.step import (
     StepParameters,

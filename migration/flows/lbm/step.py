@@ -32,7 +32,7 @@ from migration.flows.lbm.boundaries import (
     node_indices,
 )
 from migration.flows.lbm.collision import collide_flow, collide_temperature, magic_rate
-from migration.flows.lbm.lattice import PaddedLayout
+from migration.flows.lbm.layout import PaddedLayout
 from migration.flows.lbm.stencils import D2Q5, D2Q9
 from migration.flows.lbm.streaming import shift
 from migration.flows.lbm.units import LatticeUnits

@@ -15,9 +15,9 @@ from typing import Any
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, OmegaConf
 
+from migration.checks import require
 from migration.envs import TaskParams
-from migration.flows.lbm.config import RayleighBenardConfig
-from migration.validation import require
+from migration.flows.lbm.rb_schema import RayleighBenardConfig
 
 
 # --------------------------------------------------------------------------------- flows

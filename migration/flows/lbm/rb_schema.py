@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from migration.validation import ConfigError, require
+from migration.checks import ConfigError, require
 
 __all__ = ["ConfigError", "RayleighBenardConfig", "validate"]
 
