@@ -5,8 +5,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
-from migration import schema
-from migration.agents.sac import learning_rate, make_actor, make_loss, make_qvalue
+from migration.agents.sac import SACConfig, learning_rate, make_actor, make_loss, make_qvalue
 
 OBSERVATION_SIZE, BATCH = 7, 32
 
@@ -35,7 +34,7 @@ def transitions(terminated: bool, truncated: bool) -> TensorDict:
 
 def critic_loss(timeout_is_terminal: bool, batch: TensorDict) -> float:
     torch.manual_seed(0)  # same networks, same sampled next actions
-    cfg = schema.SACConfig(hidden_sizes=[16], timeout_is_terminal=timeout_is_terminal)
+    cfg = SACConfig(hidden_sizes=[16], timeout_is_terminal=timeout_is_terminal)
     actor = make_actor(OBSERVATION_SIZE, Bounded(-1.0, 1.0, shape=(2,)), cfg.hidden_sizes)
     qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes)
     loss, _ = make_loss(actor, qvalue, cfg)

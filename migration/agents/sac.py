@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -12,6 +13,76 @@ from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
+
+from migration.checks import require
+
+
+@dataclass
+class SACConfig:
+    """Soft Actor-Critic (Haarnoja et al. 2018) through TorchRL's SACLoss."""
+
+    name: str = "sac"
+    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])  # ReLU MLP, actor and Q
+    lr: float = 3e-4  # Adam, actor, critics and alpha
+    lr_final: float | None = None  # if set, lr falls to this along a cosine over train.total_frames
+    gamma: float = 0.99
+    tau: float = 0.005  # soft target update rate
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    alpha_init: float = 1.0
+    max_alpha: float | None = None  # cap on the automatically tuned entropy coefficient
+    target_entropy: float = -2.0  # -(action dim)
+    loss_function: str = "l2"  # critic loss: l2 or smooth_l1
+    updates_per_frame: float = 1.0  # gradient updates per environment frame (agent step)
+    n_steps: int = 1  # n-step TD targets (TorchRL's MultiStep); 1 is plain SAC
+    # The TD target stops at a timeout as at any other end: time is in the observation, so
+    # t = t_max is a terminal state of the task (Pardo et al. 2018), not a cut-off to bootstrap.
+    timeout_is_terminal: bool = True
+
+    def check(self, prefix: str = "agent") -> None:
+        sizes = list(self.hidden_sizes)
+        require(
+            len(sizes) >= 1 and all(1 <= h <= 4096 for h in sizes),
+            f"{prefix}.hidden_sizes",
+            sizes,
+            "one or more layer widths in 1..4096",
+        )
+        require(0 < self.lr < 1, f"{prefix}.lr", self.lr, "0 < lr < 1")
+        require(
+            self.lr_final is None or 0 < self.lr_final <= self.lr,
+            f"{prefix}.lr_final",
+            self.lr_final,
+            f"null or 0 < lr_final <= lr={self.lr}",
+        )
+        require(0 < self.gamma < 1, f"{prefix}.gamma", self.gamma, "0 < gamma < 1")
+        require(0 < self.tau <= 1, f"{prefix}.tau", self.tau, "0 < tau <= 1")
+        require(self.batch_size >= 1, f"{prefix}.batch_size", self.batch_size, ">= 1")
+        require(
+            self.buffer_size >= self.batch_size,
+            f"{prefix}.buffer_size",
+            self.buffer_size,
+            f">= batch_size={self.batch_size}",
+        )
+        require(self.alpha_init > 0, f"{prefix}.alpha_init", self.alpha_init, "> 0")
+        require(
+            self.max_alpha is None or self.max_alpha >= self.alpha_init,
+            f"{prefix}.max_alpha",
+            self.max_alpha,
+            f"null or >= alpha_init={self.alpha_init}",
+        )
+        require(
+            self.loss_function in ("l2", "smooth_l1"),
+            f"{prefix}.loss_function",
+            self.loss_function,
+            "l2 or smooth_l1",
+        )
+        require(
+            0 < self.updates_per_frame <= 64,
+            f"{prefix}.updates_per_frame",
+            self.updates_per_frame,
+            "0 < updates_per_frame <= 64",
+        )
+        require(1 <= self.n_steps <= 100, f"{prefix}.n_steps", self.n_steps, "1..100")
 
 
 def make_actor(observation_size: int, action_spec: TensorSpec, hidden_sizes: list[int]):

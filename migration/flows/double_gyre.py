@@ -3,10 +3,30 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 
+from migration.checks import require
 from migration.flows.base import Flow
+
+
+@dataclass
+class DoubleGyreConfig:
+    """Double gyre, paper eqs. 6-8 (Shadden et al. 2005 defaults)."""
+
+    name: str = "double_gyre"
+    A: float = 0.1  # velocity amplitude; paper sweeps 0.01 <= A <= 1
+    eps: float = 0.25  # oscillation amplitude of the separatrix; paper sweeps 0.025 <= eps <= 2.5
+    omega: float = 2 * math.pi / 10  # angular frequency; paper sweeps 0.2pi/10 <= omega <= 2pi
+
+    def check(self, prefix: str = "flow") -> None:
+        require(0 < self.A <= 10, f"{prefix}.A", self.A, "0 < A <= 10")
+        require(0 <= self.eps <= 10, f"{prefix}.eps", self.eps, "0 <= eps <= 10")
+        require(0 <= self.omega <= 100, f"{prefix}.omega", self.omega, "0 <= omega <= 100")
+
+    def build(self) -> DoubleGyre:
+        return DoubleGyre(A=self.A, eps=self.eps, omega=self.omega)
 
 
 class DoubleGyre(Flow):
