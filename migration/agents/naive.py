@@ -8,7 +8,12 @@ from migration.flows.base import Flow
 
 
 def naive_trajectory(
-    flow: Flow, start: torch.Tensor, goal: torch.Tensor, total_time: float, dt: float
+    flow: Flow,
+    start: torch.Tensor,
+    goal: torch.Tensor,
+    total_time: float,
+    dt: float,
+    flow_time_offset: float = 0.0,
 ) -> dict[str, torch.Tensor]:
     """Trajectory of the naive agent that takes ``total_time`` to go straight to the goal.
 
@@ -18,6 +23,8 @@ def naive_trajectory(
 
     Args:
         start, goal: points ``[2]``.
+        flow_time_offset: the flow is read at ``flow_time_offset + time`` (the smart agent's
+            release time in a recorded flow).
 
     Returns:
         ``time`` ``[K+1]``, ``position`` ``[K+1, 2]``, ``fluid_velocity`` and
@@ -27,7 +34,7 @@ def naive_trajectory(
     time = torch.arange(steps + 1, dtype=start.dtype, device=start.device) * dt  # [K+1]
     u_agent = (goal - start) / (steps * dt)  # [2]
     position = start + time[:, None] * u_agent  # [K+1, 2]
-    u_fluid = flow.velocity(position[:-1], time[:-1])  # [K, 2]
+    u_fluid = flow.velocity(position[:-1], flow_time_offset + time[:-1])  # [K, 2]
     u_propel = u_agent - u_fluid
     return trajectory_energies(time, position, u_fluid, u_propel, dt)
 

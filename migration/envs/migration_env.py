@@ -30,6 +30,7 @@ STATE_KEYS = (
     "E_total",
     "episode_return",
     "released_at_start",
+    "flow_time_offset",
     "outcome",
 )
 OUTCOME_NAMES = {RUNNING: "running", ARRIVED: "arrived", LEFT_DOMAIN: "left", TIMED_OUT: "timeout"}
@@ -52,6 +53,11 @@ class TaskParams:
     random_start_time: float = 0.0  # those releases start at t ~ U[0, this * t_max)
     observe_goal: bool = True  # append the normalised vector to the goal to the observation
     observe_phase: bool = False  # append (cos, sin) of the phase of a time-periodic flow
+    observe_temperature: bool = False  # append the fluid temperature at the agent (x 2)
+    # Each release reads the flow from a flow-time offset drawn from U[0, this): agents released
+    # at different offsets meet different realisations of a non-periodic (recorded) flow, while
+    # their own clock t, which t_max and the observation use, starts as usual.
+    release_time_span: float = 0.0
 
     @property
     def e_max(self) -> float:
@@ -67,13 +73,17 @@ class MigrationEnv(EnvBase):
     - ``observation`` ``[N, D]``: position scaled to [-1, 1], fluid velocity at the agent over
       the flow's maximum speed, time scaled to [-1, 1] over ``t_max``, and (``observe_goal``) the
       vector to the goal over the domain size, and (``observe_phase``, for a time-periodic flow)
-      the cosine and sine of the flow's phase; D = 5, plus 2 for each of the two options.
+      the cosine and sine of the flow's phase, and (``observe_temperature``) twice the fluid
+      temperature at the agent (in [-1, 1] for temperatures in [-0.5, 0.5]); D = 5, plus 2 for
+      each of the first two options and 1 for the third.
     - ``position`` ``[N, 2]``, ``time`` ``[N, 1]``: the state.
     - ``fluid_velocity``, ``propel_velocity`` ``[N, 2]``: at the agent, for the last step.
     - ``E_propel``, ``E_total`` ``[N, 1]``: integrals of ``1/2|u_propel|^2`` and ``1/2|u_agent|^2``.
     - ``episode_return`` ``[N, 1]``: the sum of rewards since the agent's release.
     - ``released_at_start`` bool ``[N, 1]``: the episode began at ``task.start`` (not a random
       release point).
+    - ``flow_time_offset`` ``[N, 1]``: the flow is read at ``flow_time_offset + time``; drawn at
+      each release from ``U[0, task.release_time_span)``, or the fixed ``release_offsets``.
     - ``outcome`` int64 ``[N, 1]``: RUNNING, ARRIVED, LEFT_DOMAIN or TIMED_OUT.
     - ``action`` ``[N, 2]`` in [-1, 1]: ``u_propel = propel_max * action``.
     - ``reward`` ``[N, 1]``; ``terminated`` (arrived or left), ``truncated`` (t >= t_max), ``done``.
@@ -88,7 +98,10 @@ class MigrationEnv(EnvBase):
         num_agents: int,
         device: str | torch.device = "cpu",
         seed: int | None = None,
+        release_offsets: torch.Tensor | None = None,
     ):
+        """``release_offsets`` ``[N]``: fixed flow-time offsets of the N agents' releases (for
+        evaluation at chosen times of a recorded flow) instead of draws over the span."""
         super().__init__(device=device, batch_size=torch.Size([num_agents]))
         self.flow = flow.to(self.device)
         self.task = task
@@ -97,7 +110,15 @@ class MigrationEnv(EnvBase):
         self.start = torch.tensor(task.start, device=self.device)  # [2]
         self.goal = torch.tensor(task.goal, device=self.device)  # [2]
         self.phase_period = flow.period if task.observe_phase else None
-        self.observation_size = 5 + 2 * task.observe_goal + 2 * (self.phase_period is not None)
+        self.observation_size = (
+            5
+            + 2 * task.observe_goal
+            + 2 * (self.phase_period is not None)
+            + task.observe_temperature
+        )
+        self.release_offsets = (
+            None if release_offsets is None else release_offsets.reshape(-1, 1).to(self.device)
+        )  # [N, 1]
         self._make_specs()
         self.generator = torch.Generator(device=self.device)
         self.set_seed(0 if seed is None else seed)
@@ -119,6 +140,7 @@ class MigrationEnv(EnvBase):
             E_total=scalar.clone(),
             episode_return=scalar.clone(),
             released_at_start=Unbounded(shape=(*n, 1), dtype=torch.bool, device=self.device),
+            flow_time_offset=scalar.clone(),
             outcome=Unbounded(shape=(*n, 1), dtype=torch.int64, device=self.device),
             shape=n,
             device=self.device,
@@ -134,8 +156,11 @@ class MigrationEnv(EnvBase):
         self.generator.manual_seed(0 if seed is None else int(seed))
 
     # ----------------------------------------------------------------------------- physics
-    def _observe(self, pos: torch.Tensor, t: torch.Tensor, u_fluid: torch.Tensor) -> torch.Tensor:
-        """Normalised observation ``[N, D]`` from position ``[N, 2]``, time ``[N, 1]``, u_fluid."""
+    def _observe(
+        self, pos: torch.Tensor, t: torch.Tensor, u_fluid: torch.Tensor, flow_t: torch.Tensor
+    ) -> torch.Tensor:
+        """Normalised observation ``[N, D]`` from position ``[N, 2]``, time ``[N, 1]``, u_fluid
+        ``[N, 2]`` and the flow's time ``[N, 1]`` (``flow_time_offset + time``)."""
         parts = [
             2.0 * pos / self.domain - 1.0,
             u_fluid / self.flow.max_speed,
@@ -146,18 +171,28 @@ class MigrationEnv(EnvBase):
         if self.phase_period is not None:
             phase = (2 * math.pi / self.phase_period) * t
             parts.extend([torch.cos(phase), torch.sin(phase)])
+        if self.task.observe_temperature:
+            parts.append(2.0 * self.flow.temperature(pos, flow_t.squeeze(-1)).unsqueeze(-1))
         return torch.cat(parts, dim=-1)
 
-    def _release_points(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Release positions ``[N, 2]``, times ``[N, 1]`` and whether each is the task's start
-        (at t = 0) rather than a random point and time ``[N, 1]``."""
+    def _release_points(self) -> tuple[torch.Tensor, ...]:
+        """Release positions ``[N, 2]``, times ``[N, 1]``, whether each is the task's start
+        (at t = 0) rather than a random point and time ``[N, 1]``, and flow-time offsets
+        ``[N, 1]``."""
         n = self.num_agents
         draw = torch.rand(n, 4, generator=self.generator, device=self.device)
         at_start = draw[:, :1] >= self.task.random_start_fraction
         pos = torch.where(at_start, self.start, draw[:, 1:3] * self.domain)
         latest = self.task.random_start_time * self.task.t_max
         t = torch.where(at_start, 0.0, draw[:, 3:] * latest)
-        return pos, t, at_start
+        if self.release_offsets is not None:
+            offset = self.release_offsets
+        elif self.task.release_time_span > 0:  # drawn only then: other flows' draws unchanged
+            span = self.task.release_time_span
+            offset = span * torch.rand(n, 1, generator=self.generator, device=self.device)
+        else:
+            offset = torch.zeros_like(t)
+        return pos, t, at_start, offset
 
     # ----------------------------------------------------------------------------- state
     def running_state(self) -> TensorDictBase:
@@ -168,7 +203,10 @@ class MigrationEnv(EnvBase):
 
     def restore(self, state: TensorDictBase) -> None:
         """Make the next full reset return ``state`` (from :meth:`running_state`) instead."""
-        self._restore = state.to(self.device).clone()
+        state = state.to(self.device).clone()
+        if "flow_time_offset" not in state.keys():  # noqa: SIM118 (a checkpoint from before)
+            state["flow_time_offset"] = torch.zeros_like(state["time"])
+        self._restore = state
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
@@ -189,11 +227,11 @@ class MigrationEnv(EnvBase):
 
     def _fresh_agents(self) -> TensorDictBase:
         """Newly released agents, all N of them."""
-        pos, t, at_start = self._release_points()
-        u_fluid = self.flow.velocity(pos, t.squeeze(-1))
+        pos, t, at_start, offset = self._release_points()
+        u_fluid = self.flow.velocity(pos, (offset + t).squeeze(-1))
         zeros1 = torch.zeros_like(t)
         return TensorDict(
-            observation=self._observe(pos, t, u_fluid),
+            observation=self._observe(pos, t, u_fluid, offset + t),
             position=pos,
             time=t,
             fluid_velocity=u_fluid,
@@ -202,6 +240,7 @@ class MigrationEnv(EnvBase):
             E_total=zeros1.clone(),
             episode_return=zeros1.clone(),
             released_at_start=at_start,
+            flow_time_offset=offset,
             outcome=torch.full_like(t, RUNNING, dtype=torch.int64),
             done=torch.zeros_like(at_start),
             terminated=torch.zeros_like(at_start),
@@ -219,7 +258,8 @@ class MigrationEnv(EnvBase):
         """Kinematics, energies and reward of one step of all N agents."""
         task = self.task
         pos, t = tensordict["position"], tensordict["time"]  # [N, 2], [N, 1]
-        u_fluid = self.flow.velocity(pos, t.squeeze(-1))  # [N, 2]
+        offset = tensordict["flow_time_offset"]  # [N, 1]
+        u_fluid = self.flow.velocity(pos, (offset + t).squeeze(-1))  # [N, 2]
         u_propel = task.propel_max * tensordict["action"].clamp(-1.0, 1.0)  # [N, 2]
         u_agent = u_fluid + u_propel
         new_pos = pos + task.dt * u_agent  # dx/dt = u_agent, explicit Euler
@@ -229,9 +269,9 @@ class MigrationEnv(EnvBase):
         reward, outcome = self.reward(pos, new_pos, new_t, u_propel, u_fluid)
         terminated = (outcome == ARRIVED) | (outcome == LEFT_DOMAIN)
         truncated = outcome == TIMED_OUT
-        new_u_fluid = self.flow.velocity(new_pos, new_t.squeeze(-1))
+        new_u_fluid = self.flow.velocity(new_pos, (offset + new_t).squeeze(-1))
         return TensorDict(
-            observation=self._observe(new_pos, new_t, new_u_fluid),
+            observation=self._observe(new_pos, new_t, new_u_fluid, offset + new_t),
             position=new_pos,
             time=new_t,
             fluid_velocity=u_fluid,
@@ -240,6 +280,7 @@ class MigrationEnv(EnvBase):
             E_total=tensordict["E_total"] + task.dt * 0.5 * u_agent.square().sum(-1, keepdim=True),
             episode_return=tensordict["episode_return"] + reward,
             released_at_start=tensordict["released_at_start"],
+            flow_time_offset=offset,
             outcome=outcome,
             reward=reward,
             done=terminated | truncated,
