@@ -1,0 +1,317 @@
+"""Every range check of the configs at its boundary.
+
+The last allowed value passes :func:`migration.schema.validate` (training) or
+:func:`migration.flows.lbm.rb_schema.validate` (the solver); the first refused value raises a
+:class:`ConfigError` whose message begins with the field's name. Floats step across a boundary
+by one ulp (``math.nextafter``), integers by one.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+from typing import Any
+
+import pytest
+
+from migration.agents.sac import SACConfig
+from migration.checks import ConfigError
+from migration.flows.double_gyre import DoubleGyreConfig
+from migration.flows.lbm import rb_schema
+from migration.flows.lbm.rb_schema import RayleighBenardConfig
+from migration.schema import TrainConfig, validate
+
+INF, NAN = math.inf, math.nan
+
+
+def above(x: float) -> float:
+    return math.nextafter(x, INF)
+
+
+def below(x: float) -> float:
+    return math.nextafter(x, -INF)
+
+
+@dataclass
+class Boundary:
+    """``allowed`` is the last value of ``key`` that passes, ``refused`` the first that fails,
+    both with the other fields at their defaults except for ``context``."""
+
+    key: str
+    allowed: Any
+    refused: Any
+    context: dict[str, Any] = field(default_factory=dict)
+    names: str | None = None  # the field the refusal names, if not ``key``
+
+
+def describe(key: str, value: Any, context: dict[str, Any]) -> str:
+    text = f"{key}={getattr(value, 'name', value)!r}"  # a flow config by its name
+    return text + "".join(f" ({k}={v!r})" for k, v in context.items())
+
+
+def set_key(cfg: Any, key: str, value: Any) -> None:
+    *sections, name = key.split(".")
+    for section in sections:
+        cfg = getattr(cfg, section)
+    setattr(cfg, name, value)
+
+
+def configure(make: Any, overrides: dict[str, Any]) -> Any:
+    cfg = make()
+    for key, value in overrides.items():
+        set_key(cfg, key, value)
+    return cfg
+
+
+def allowed_cases(boundaries: list[Boundary]) -> list[Any]:
+    cases = {describe(b.key, b.allowed, b.context): b for b in boundaries}
+    return [pytest.param({**b.context, b.key: b.allowed}, id=i) for i, b in cases.items()]
+
+
+def refused_cases(boundaries: list[Boundary]) -> list[Any]:
+    return [
+        pytest.param(
+            {**b.context, b.key: b.refused},
+            b.names or b.key,
+            id=describe(b.key, b.refused, b.context),
+        )
+        for b in boundaries
+    ]
+
+
+def assert_refused(check: Any, cfg: Any, key: str) -> None:
+    with pytest.raises(ConfigError, match=rf"^{re.escape(key)}="):
+        check(cfg)
+
+
+# --------------------------------------------------------------------------------- training
+def train_config() -> TrainConfig:
+    """Defaults: a double gyre on [0, 2] x [0, 1], start (2, 1), goal (0.25, 0.8)."""
+    return TrainConfig(flow=DoubleGyreConfig(), agent=SACConfig())
+
+
+TRAIN_BOUNDARIES = [
+    # flow: A = 0 would divide the observation by a zero maximum speed
+    Boundary("flow.A", above(0.0), 0.0),
+    Boundary("flow.A", 10.0, above(10.0)),
+    Boundary("flow.eps", 0.0, below(0.0)),
+    Boundary("flow.eps", 10.0, above(10.0)),
+    Boundary("flow.omega", 0.0, below(0.0)),
+    Boundary("flow.omega", 100.0, above(100.0)),
+    # agent
+    Boundary("agent.hidden_sizes", [1], [0]),
+    Boundary("agent.hidden_sizes", [4096, 256], [4097, 256]),
+    Boundary("agent.hidden_sizes", [256], []),
+    Boundary("agent.lr", above(0.0), 0.0),
+    Boundary("agent.lr", below(1.0), 1.0),
+    Boundary("agent.lr_final", above(0.0), 0.0),
+    Boundary("agent.lr_final", 3e-4, above(3e-4)),  # lr_final <= lr
+    Boundary("agent.gamma", above(0.0), 0.0),
+    Boundary("agent.gamma", below(1.0), 1.0),
+    Boundary("agent.tau", above(0.0), 0.0),
+    Boundary("agent.tau", 1.0, above(1.0)),
+    Boundary("agent.batch_size", 1, 0),
+    Boundary("agent.buffer_size", 256, 255),  # >= batch_size
+    Boundary("agent.alpha_init", above(0.0), 0.0),
+    Boundary("agent.max_alpha", 1.0, below(1.0)),  # >= alpha_init
+    Boundary("agent.loss_function", "smooth_l1", "l1"),
+    Boundary("agent.updates_per_frame", above(0.0), 0.0),
+    Boundary("agent.updates_per_frame", 64.0, above(64.0)),
+    Boundary("agent.n_steps", 1, 0),
+    Boundary("agent.n_steps", 100, 101),
+    # env: start and goal in the closed domain [0, 2] x [0, 1]
+    Boundary("env.num_agents", 1, 0),
+    Boundary("env.num_agents", 100_000, 100_001),
+    Boundary("env.start", [0.0, 1.0], [below(0.0), 1.0]),
+    Boundary("env.start", [2.0, 1.0], [above(2.0), 1.0]),
+    Boundary("env.start", [2.0, 0.0], [2.0, below(0.0)]),
+    Boundary("env.start", [2.0, 1.0], [2.0, above(1.0)]),
+    Boundary("env.start", [2.0, 1.0], [2.0]),
+    Boundary("env.start", [2.0, 1.0], [2.0, 1.0, 0.0]),
+    Boundary("env.goal", [0.0, 0.8], [below(0.0), 0.8]),
+    Boundary("env.goal", [2.0, 0.8], [above(2.0), 0.8]),
+    Boundary("env.goal", [0.25, 0.0], [0.25, below(0.0)]),
+    Boundary("env.goal", [0.25, 1.0], [0.25, above(1.0)]),
+    Boundary("env.goal", [0.25, 0.8], [0.25]),
+    # the goal farther than arrival_radius from the start (2, 1): 1 - 0.9375 = 0.0625 exactly
+    Boundary("env.goal", [2.0, below(0.9375)], [2.0, 0.9375], {"env.arrival_radius": 0.0625}),
+    Boundary("env.propel_max", above(0.0), 0.0),
+    Boundary("env.dt", above(0.0), 0.0),
+    Boundary("env.t_max", above(0.1), 0.1),  # > dt
+    Boundary("env.time_bonus", 0.0, below(0.0)),
+    Boundary("env.arrival_radius", above(0.0), 0.0),
+    Boundary("env.arrival_radius", below(1.0), 1.0),  # < min(length, height)
+    Boundary("env.random_start_fraction", 0.0, below(0.0)),
+    Boundary("env.random_start_fraction", 1.0, above(1.0)),
+    Boundary("env.random_start_time", 0.0, below(0.0)),
+    Boundary("env.random_start_time", below(1.0), 1.0),
+    # train, eval
+    *(
+        Boundary(f"train.{name}", 1, 0)
+        for name in ("total_frames", "steps_per_batch", "eval_every_frames")
+    ),
+    Boundary("train.checkpoint_every_frames", 1, 0),
+    Boundary("train.init_random_frames", 0, -1),
+    Boundary("train.threads", 1, 0),
+    Boundary("train.threads", 1024, 1025),
+    Boundary("eval.episodes", 1, 0),
+    Boundary("eval.episodes", 10_000, 10_001),
+    # which flow, agent, device
+    Boundary("flow", DoubleGyreConfig(), RayleighBenardConfig()),
+    Boundary("agent.name", "sac", "ppo", names="agent"),
+    Boundary("device", "cuda:1", "tpu"),
+]
+
+
+def test_the_defaults_pass():
+    validate(train_config())
+    rb_schema.validate(RayleighBenardConfig())
+
+
+@pytest.mark.parametrize("overrides", allowed_cases(TRAIN_BOUNDARIES))
+def test_the_last_allowed_training_value_passes(overrides):
+    validate(configure(train_config, overrides))
+
+
+@pytest.mark.parametrize("overrides, key", refused_cases(TRAIN_BOUNDARIES))
+def test_the_first_refused_training_value_names_the_field(overrides, key):
+    assert_refused(validate, configure(train_config, overrides), key)
+
+
+# Non-finite values that validate() lets through today (source bugs, reported to the lead):
+# each is a strict xfail, so the test turns red once the check exists and the mark can go.
+ACCEPTS_NON_FINITE = {
+    "env.propel_max=inf": "propel_max > 0 admits inf (positions become inf after one step)",
+    "env.t_max=inf": "t_max > dt admits inf (an episode never ends)",
+    "env.time_bonus=inf": "time_bonus >= 0 admits inf (an infinite arrival reward)",
+    "env.dt=inf": "dt > 0 admits inf; it is refused only by t_max > dt, naming env.t_max",
+    "env.arrival_radius=nan": "refused only by the goal's distance check, naming env.goal",
+    "env.arrival_radius=inf": "refused only by the goal's distance check, naming env.goal",
+    "agent.alpha_init=inf": "alpha_init > 0 admits inf",
+    "agent.max_alpha=inf": "max_alpha >= alpha_init admits inf (null already means no cap)",
+    "agent.target_entropy=nan": "target_entropy is not checked",
+    "agent.target_entropy=inf": "target_entropy is not checked",
+    "env.out_of_domain_reward=nan": "out_of_domain_reward is not checked",
+    "env.out_of_domain_reward=inf": "out_of_domain_reward is not checked",
+    "env.timeout_reward=nan": "timeout_reward is not checked",
+    "env.timeout_reward=inf": "timeout_reward is not checked",
+    "flow.aspect_ratio=inf": "aspect_ratio > 0 admits inf (the lattice width overflows)",
+    "flow.duration=inf": "duration > 0 admits inf (the run never ends)",
+    "flow.sample_every=inf": "sample_every > 0 admits inf (no sample is ever taken)",
+    "flow.write_every=inf": "write_every > 0 admits inf",
+    "flow.perturbation=inf": "perturbation >= 0 admits inf (the initial field is not finite)",
+    "flow.noise=inf": "noise >= 0 admits inf (the initial field is not finite)",
+}
+
+
+def non_finite_cases(keys: list[str]) -> list[Any]:
+    cases = []
+    for key in keys:
+        for value in (NAN, INF):
+            name = describe(key, value, {})
+            reason = ACCEPTS_NON_FINITE.get(name)
+            marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+            cases.append(pytest.param(key, value, id=name, marks=marks))
+    return cases
+
+
+TRAIN_FLOATS = [
+    "flow.A",
+    "flow.eps",
+    "flow.omega",
+    "env.propel_max",
+    "env.dt",
+    "env.t_max",
+    "env.time_bonus",
+    "env.arrival_radius",
+    "env.random_start_fraction",
+    "env.random_start_time",
+    "env.out_of_domain_reward",
+    "env.timeout_reward",
+    "agent.lr",
+    "agent.lr_final",
+    "agent.gamma",
+    "agent.tau",
+    "agent.alpha_init",
+    "agent.max_alpha",
+    "agent.target_entropy",
+    "agent.updates_per_frame",
+]
+
+
+@pytest.mark.parametrize("key, value", non_finite_cases(TRAIN_FLOATS))
+def test_a_non_finite_training_value_is_refused_naming_the_field(key, value):
+    assert_refused(validate, configure(train_config, {key: value}), key)
+
+
+@pytest.mark.parametrize("value", [NAN, INF], ids=repr)
+@pytest.mark.parametrize("point", ["env.start", "env.goal"])
+@pytest.mark.parametrize("axis", [0, 1], ids=["x", "y"])
+def test_a_non_finite_coordinate_is_refused_naming_the_point(point, axis, value):
+    cfg = train_config()
+    coordinates = list(getattr(cfg.env, point.split(".")[1]))
+    coordinates[axis] = value
+    assert_refused(validate, configure(train_config, {point: coordinates}), point)
+
+
+# --------------------------------------------------------------------------------- solver
+RB_BOUNDARIES = [
+    Boundary("flow.ra", above(0.0), 0.0),
+    Boundary("flow.ra", 1.7976931348623157e308, INF),
+    Boundary("flow.pr", above(0.0), 0.0),
+    Boundary("flow.pr", 1.7976931348623157e308, INF),
+    Boundary("flow.aspect_ratio", above(0.0), 0.0),
+    Boundary("flow.resolution", rb_schema.MIN_RESOLUTION, rb_schema.MIN_RESOLUTION - 1),
+    Boundary("flow.mach", above(0.0), 0.0),
+    Boundary("flow.mach", rb_schema.MAX_MACH, above(rb_schema.MAX_MACH)),
+    Boundary("flow.dtype", "float64", "float16"),
+    Boundary("flow.duration", above(0.0), 0.0, {"flow.average_from": 0.0}),
+    Boundary("flow.average_from", 0.0, below(0.0)),
+    Boundary("flow.average_from", below(200.0), 200.0),  # < duration
+    Boundary("flow.sample_every", above(0.0), 0.0),
+    Boundary("flow.check_every", 1, 0),
+    Boundary("flow.write_every", above(0.0), 0.0),
+    Boundary("flow.max_velocity_lu", above(0.0), 0.0),
+    Boundary("flow.max_velocity_lu", below(1.0), 1.0),
+    Boundary("flow.perturbation", 0.0, below(0.0)),
+    Boundary("flow.noise", 0.0, below(0.0)),
+]
+RB_FLOATS = [
+    "flow.ra",
+    "flow.pr",
+    "flow.aspect_ratio",
+    "flow.mach",
+    "flow.duration",
+    "flow.average_from",
+    "flow.sample_every",
+    "flow.write_every",
+    "flow.max_velocity_lu",
+    "flow.perturbation",
+    "flow.noise",
+]
+
+
+def rb_config() -> SimpleNamespace:
+    """The solver's fields sit under ``flow`` in the messages, as in ``flow=rayleigh_benard``."""
+    return SimpleNamespace(flow=RayleighBenardConfig())
+
+
+def rb_validate(run: Any) -> None:
+    rb_schema.validate(run.flow)
+
+
+@pytest.mark.parametrize("overrides", allowed_cases(RB_BOUNDARIES))
+def test_the_last_allowed_solver_value_passes(overrides):
+    rb_validate(configure(rb_config, overrides))
+
+
+@pytest.mark.parametrize("overrides, key", refused_cases(RB_BOUNDARIES))
+def test_the_first_refused_solver_value_names_the_field(overrides, key):
+    assert_refused(rb_validate, configure(rb_config, overrides), key)
+
+
+@pytest.mark.parametrize("key, value", non_finite_cases(RB_FLOATS))
+def test_a_non_finite_solver_value_is_refused_naming_the_field(key, value):
+    assert_refused(rb_validate, configure(rb_config, {key: value}), key)
