@@ -41,6 +41,13 @@ class RayleighBenardConfig:
     seed: int = 0
     allow_coarse: bool = False  # warn instead of refusing a too coarse resolution
 
+    has_temperature = True  # a class attribute, not a config field
+
+    @property
+    def domain(self) -> tuple[float, float]:
+        """``(length, height)`` of the cell, free-fall units: ``(Gamma, 1)``."""
+        return (self.aspect_ratio, 1.0)
+
     @property
     def shape(self) -> tuple[int, int]:
         """Lattice ``(ny, nx)``."""
