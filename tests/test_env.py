@@ -12,17 +12,25 @@ from migration.flows.base import Flow
 
 
 class UniformFlow(Flow):
-    """A constant velocity everywhere, for hand-checkable steps."""
+    """A constant velocity everywhere, for hand-checkable steps.
 
-    length, height = 2.0, 1.0
+    By default on ``[0, 2] x [0, 1]``, not periodic, with a maximum speed of at least 1.
+    """
 
-    def __init__(self, u=(0.0, 0.0)):
+    def __init__(self, u=(0.0, 0.0), length=2.0, height=1.0, max_speed=None, period=None):
         super().__init__()
         self.u = torch.tensor(u)
+        self.length, self.height = length, height
+        self._max_speed = max(float(self.u.norm()), 1.0) if max_speed is None else max_speed
+        self._period = period
 
     @property
     def max_speed(self):
-        return max(float(self.u.norm()), 1.0)
+        return self._max_speed
+
+    @property
+    def period(self):
+        return self._period
 
     def velocity(self, pos, t):
         return self.u.to(pos).expand_as(pos).clone()
@@ -60,6 +68,60 @@ def test_observation_layout_and_normalisation(observe_goal, observe_phase, size)
     assert td["observation"].abs().max() <= 1.0 + 1e-6
     x_scaled = td["observation"][:, 0]
     torch.testing.assert_close(x_scaled, td["position"][:, 0] - 1.0)  # 2x/2 - 1
+
+
+# Two agents that one step at rest (dt 0.1) in the flow (0.3, -0.4) carries to hand-picked
+# states: (1.5, 0.3) at t = 5 and (2.25, 1.2) at t = 14.5, on [0, 3] x [0, 1.5] with a maximum
+# speed of 0.8, a period of 4, the goal (0.75, 0.6) and t_max 20.
+OBSERVED_FLOW = dict(u=(0.3, -0.4), length=3.0, height=1.5, max_speed=0.8, period=4.0)
+OBSERVED_TASK = dict(goal=(0.75, 0.6), t_max=20.0, dt=0.1)
+ARRIVE_AT = [[1.5, 0.3], [2.25, 1.2]], [5.0, 14.5]
+HALF_ROOT2 = math.sqrt(0.5)
+HAND_COLUMNS = {  # the observation's parts, in order
+    "position 2x/L - 1, 2y/H - 1": [[0.0, -0.6], [0.5, 0.6]],
+    "fluid velocity / max_speed": [[0.375, -0.5], [0.375, -0.5]],
+    "time 2t/t_max - 1": [[-0.5], [0.45]],
+    "goal vector (goal - x) / (L, H)": [[-0.25, 0.2], [-0.5, -0.4]],
+    "phase cos, sin of 2 pi t / period": [[0.0, 1.0], [-HALF_ROOT2, -HALF_ROOT2]],  # 2.5, 7.25 pi
+}
+
+
+@pytest.mark.parametrize(
+    "observe_goal, observe_phase",
+    [(False, False), (True, False), (False, True), (True, True)],
+    ids=["plain", "goal", "phase", "goal+phase"],
+)
+def test_every_observation_column_is_the_hand_computed_value(observe_goal, observe_phase):
+    env = make_env(
+        UniformFlow(**OBSERVED_FLOW),
+        n=2,
+        observe_goal=observe_goal,
+        observe_phase=observe_phase,
+        **OBSERVED_TASK,
+    )
+    positions, times = ARRIVE_AT
+    before = torch.tensor(positions) - 0.1 * torch.tensor(OBSERVED_FLOW["u"])
+    nxt = step_from(env, before, torch.tensor(times) - 0.1, torch.zeros(2, 2))
+    observation = nxt["observation"]
+    parts = list(HAND_COLUMNS)
+    parts = parts[:3] + parts[3:4] * observe_goal + parts[4:] * observe_phase
+    assert observation.shape == (2, env.observation_size)
+    assert env.observation_size == sum(len(HAND_COLUMNS[p][0]) for p in parts)
+    column = 0
+    for part in parts:
+        expected = torch.tensor(HAND_COLUMNS[part])
+        width = expected.shape[-1]
+        got = observation[:, column : column + width]
+        torch.testing.assert_close(got, expected, msg=lambda m, part=part: f"{part}: {m}")
+        column += width
+
+
+def test_a_released_agent_observes_the_double_gyre_at_its_start():
+    """At t = 0 the gyre's velocity at (1, 0.5) is (0, -pi A); max_speed = pi A hypot(1, 1.5)."""
+    env = make_env(DoubleGyre(A=0.1, eps=0.25), n=1, start=(1.0, 0.5), goal=(0.25, 0.8))
+    observation = env.reset()["observation"][0]
+    hand = [0.0, 0.0, 0.0, -1 / math.hypot(1.0, 1.5), -1.0, -0.375, 0.3]
+    torch.testing.assert_close(observation, torch.tensor(hand))
 
 
 def test_kinematics_and_energy_integrals():
@@ -166,6 +228,69 @@ def test_partial_reset_leaves_the_other_agents_untouched():
         assert not torch.equal(after[key][~keep], before[key][~keep]) or key == "E_propel"
     assert (after["time"][~keep] == 0).all()
     assert (after["E_total"][~keep] == 0).all()
+
+
+# Four agents released at (1.975, 0.5) in still water: 0 and 1 push right (+0.01 a step) and
+# leave the domain on the third step, 2 and 3 push left and keep running.
+MERGE_TASK = dict(start=(1.975, 0.5), propel_max=0.1, dt=0.1, t_max=20.0)
+PUSH = torch.tensor([[1.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [-1.0, 0.0]])
+ENDED, KEPT = torch.tensor([True, True, False, False]), torch.tensor([False, False, True, True])
+MERGED_KEYS = ("position", "time", "E_propel", "E_total", "episode_return", "observation")
+
+
+def push(td):
+    return td.set("action", PUSH.clone())
+
+
+def assert_released_afresh(env, td):
+    """The agents of ENDED in ``td`` are at the start, at t = 0, with nothing spent or earned."""
+    torch.testing.assert_close(td["position"][ENDED], env.start.expand(2, 2))
+    for key in ("time", "E_propel", "E_total", "episode_return"):
+        assert (td[key][ENDED] == 0).all(), key
+    assert (td["outcome"][ENDED] == RUNNING).all()
+
+
+def assert_kept(td, reference):
+    """The agents of KEPT in ``td`` have exactly their state in ``reference``."""
+    for key in (*MERGED_KEYS, "outcome", "released_at_start"):
+        assert torch.equal(td[key][KEPT], reference[key][KEPT]), key
+
+
+def test_agents_that_end_are_released_afresh_while_the_others_run_on():
+    env = make_env(n=4, **MERGE_TASK)
+    td = env.reset()
+    for step in range(3):
+        stepped, td = env.step_and_maybe_reset(push(td))
+    ended = stepped["next", "done"].squeeze(-1)
+    assert torch.equal(ended, ENDED), "the setup: agents 0 and 1 leave on the third step"
+    assert (stepped["next", "outcome"][ENDED] == LEFT_DOMAIN).all()
+    running = stepped["next"]
+    assert (running["time"][KEPT] == running["time"][KEPT][0]).all()
+    assert float(running["time"][KEPT][0]) == pytest.approx(0.3)
+    assert (running["episode_return"][KEPT] != 0).all() and (running["E_total"][KEPT] > 0).all()
+
+    assert_released_afresh(env, td)
+    assert_kept(td, running)
+    assert not td["done"].any()
+    # the running state a checkpoint keeps is the merged one, not the stepped one
+    state = env.running_state()
+    assert_released_afresh(env, state)
+    assert_kept(state, running)
+    for key in MERGED_KEYS:
+        assert torch.equal(state[key], td[key]), key
+
+
+def test_a_rollout_carries_running_agents_across_the_release_of_others():
+    env = make_env(n=4, **MERGE_TASK)
+    data = env.rollout(5, push, break_when_any_done=False)  # the release happens after step 3
+    assert torch.equal(data["next", "done"][:, 2].squeeze(-1), ENDED)
+    after = data[:, 3]
+    assert_released_afresh(env, after)
+    assert_kept(after, data[:, 2]["next"])
+    # and the next step starts from there: the kept agents at t = 0.4, the released at t = 0.1
+    torch.testing.assert_close(
+        data[:, 3]["next", "time"].squeeze(-1), torch.tensor([0.1, 0.1, 0.4, 0.4])
+    )
 
 
 def test_exploring_starts_and_fixed_start():

@@ -158,10 +158,17 @@ TRAIN_BOUNDARIES = [
     Boundary("train.threads", 1024, 1025),
     Boundary("eval.episodes", 1, 0),
     Boundary("eval.episodes", 10_000, 10_001),
-    # which flow, agent, device
-    Boundary("flow", DoubleGyreConfig(), RayleighBenardConfig()),
+    Boundary("env.release_time_span", 0.0, below(0.0)),
+    # train, eval, solved
+    Boundary("solved.min_success_rate", 0.0, below(0.0)),
+    Boundary("solved.min_success_rate", 1.0, above(1.0)),
+    Boundary("seed", 0, -1),
+    Boundary("seed", 2**63 - 1, 2**63),
+    # which flow, agent, device; what the flow can be asked
+    Boundary("flow.name", "double_gyre", "no_such_flow", names="flow"),
     Boundary("agent.name", "sac", "ppo", names="agent"),
-    Boundary("device", "cuda:1", "tpu"),
+    Boundary("device", "cpu", "tpu"),
+    Boundary("env.observe_temperature", False, True),  # the double gyre has no temperature
 ]
 
 
@@ -180,23 +187,9 @@ def test_the_first_refused_training_value_names_the_field(overrides, key):
     assert_refused(validate, configure(train_config, overrides), key)
 
 
-# Non-finite values that validate() lets through today (source bugs, reported to the lead):
+# Non-finite values that the solver's validate() lets through today (source bugs, reported):
 # each is a strict xfail, so the test turns red once the check exists and the mark can go.
 ACCEPTS_NON_FINITE = {
-    "env.propel_max=inf": "propel_max > 0 admits inf (positions become inf after one step)",
-    "env.t_max=inf": "t_max > dt admits inf (an episode never ends)",
-    "env.time_bonus=inf": "time_bonus >= 0 admits inf (an infinite arrival reward)",
-    "env.dt=inf": "dt > 0 admits inf; it is refused only by t_max > dt, naming env.t_max",
-    "env.arrival_radius=nan": "refused only by the goal's distance check, naming env.goal",
-    "env.arrival_radius=inf": "refused only by the goal's distance check, naming env.goal",
-    "agent.alpha_init=inf": "alpha_init > 0 admits inf",
-    "agent.max_alpha=inf": "max_alpha >= alpha_init admits inf (null already means no cap)",
-    "agent.target_entropy=nan": "target_entropy is not checked",
-    "agent.target_entropy=inf": "target_entropy is not checked",
-    "env.out_of_domain_reward=nan": "out_of_domain_reward is not checked",
-    "env.out_of_domain_reward=inf": "out_of_domain_reward is not checked",
-    "env.timeout_reward=nan": "timeout_reward is not checked",
-    "env.timeout_reward=inf": "timeout_reward is not checked",
     "flow.aspect_ratio=inf": "aspect_ratio > 0 admits inf (the lattice width overflows)",
     "flow.duration=inf": "duration > 0 admits inf (the run never ends)",
     "flow.sample_every=inf": "sample_every > 0 admits inf (no sample is ever taken)",
@@ -238,6 +231,10 @@ TRAIN_FLOATS = [
     "agent.max_alpha",
     "agent.target_entropy",
     "agent.updates_per_frame",
+    "solved.max_energy_ratio",
+    "solved.min_angle_correlation",
+    "solved.max_arrival_time",
+    "solved.min_success_rate",
 ]
 
 
