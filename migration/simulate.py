@@ -33,6 +33,7 @@ from migration.flows.lbm import (
     SimulationDiverged,
 )
 from migration.flows.lbm.observables import snapshot_figure
+from migration.flows.recording import RecordedRayleighBenardConfig
 
 AVERAGED = (
     "nusselt_hot",
@@ -45,7 +46,9 @@ AVERAGED = (
     "temperature_mean",
 )
 
-ConfigStore.instance().store(group="flow", name="rayleigh_benard_schema", node=RayleighBenardConfig)
+ConfigStore.instance().store(
+    group="flow", name="rayleigh_benard_schema", node=RecordedRayleighBenardConfig
+)
 
 
 def run(cfg: RayleighBenardConfig, out_dir: Path) -> dict:

@@ -128,6 +128,29 @@ class RayleighBenardSolver:
         max_speed = float((ux.square() + uy.square()).max().sqrt())
         check_stability(max_speed, self.steps, self.time_ff, self.cfg)
 
+    # --- state ----------------------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, Tensor | int]:
+        """The whole state: ``{"planes": [14, size] (9 flow + 5 temperature), "steps"}``, on CPU.
+
+        With :meth:`load_state_dict` a run continues from here exactly as if never stopped.
+        """
+        return {"planes": torch.stack(self._planes).cpu(), "steps": self.steps}
+
+    def load_state_dict(self, state: dict[str, Tensor | int]) -> None:
+        """Restore a state from :meth:`state_dict` of a solver with the same lattice."""
+        planes = state["planes"]
+        expected = (len(self._planes), self.layout.size)
+        if tuple(planes.shape) != expected or planes.dtype != self.dtype:
+            raise ValueError(
+                f"solver state of shape {tuple(planes.shape)} {planes.dtype} does not fit this "
+                f"lattice ({expected}, {self.dtype})"
+            )
+        for plane, saved in zip(self._planes, planes, strict=True):
+            plane.copy_(saved)
+        self.steps = int(state["steps"])
+        self._fields = None
+
     # --- fields ---------------------------------------------------------------------------
 
     def fields_lu(self) -> tuple[Tensor, Tensor, Tensor, Tensor]:

@@ -1,0 +1,18 @@
+# python -m migration.record [flow.recording_duration=200 flow.stored_resolution=64 ...]
+# Finds or produces the recorded Rayleigh-Benard flow of `flow` in flow.cache_dir
+# (docs/recording.md); every flow field is typed and documented in
+# migration/flows/recording.py (RecordedRayleighBenardConfig).
+defaults:
+  - flow: rayleigh_benard
+  - _self_
+
+threads: 2        # torch intra-op threads of the solver
+progress: true    # the tqdm bar, in free-fall time
+debug: false      # show tracebacks of config and recording errors
+
+hydra:
+  run:
+    dir: outputs/record/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: outputs/record-multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}

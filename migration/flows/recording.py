@@ -1,0 +1,481 @@
+"""A recorded Rayleigh-Benard flow: snapshots on disk, sampled in space and time.
+
+The lattice Boltzmann solver is far too slow to run beside the agents, so the flow is run
+once (``python -m migration.record``, :func:`migration.record.ensure_recording`) and its
+velocity and temperature stored at a fixed interval; :class:`RecordedFlow` then reads any
+point at any time of the recording, bilinearly in space and linearly in time.
+
+A recording is one file ``<name>.pt`` with its metadata ``<name>.json`` beside it, in a
+cache folder. ``<name>`` ends in a hash of the *key*: every setting that determines the
+recorded numbers (:data:`KEY_FIELDS`). The metadata holds the file's size and SHA-256,
+taken when it was written; :func:`read_verified` refuses a file whose size, checksum or
+key does not match, by name, with :class:`CorruptRecording`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from migration.atomic import write_atomic
+from migration.checks import ConfigError, require
+from migration.flows.base import Flow
+from migration.flows.lbm.rb_schema import RayleighBenardConfig, validate
+
+FORMAT_VERSION = 1  # of the recording file; part of the key
+STORED_DTYPES = {"float16": torch.float16, "float32": torch.float32}
+# Every setting that determines the numbers of a recording (besides FORMAT_VERSION).
+SPINUP_KEY_FIELDS = (
+    "ra",
+    "pr",
+    "aspect_ratio",
+    "resolution",
+    "mach",
+    "dtype",
+    "perturbation",
+    "noise",
+    "seed",
+    "spinup",
+)
+KEY_FIELDS = (
+    *SPINUP_KEY_FIELDS,
+    "interval",
+    "recording_duration",
+    "stored_resolution",
+    "stored_dtype",
+)
+MAX_SNAPSHOTS = 1_000_000
+HOT_WALL, COLD_WALL = 0.5, -0.5  # free-fall temperature of the bottom and top walls
+
+
+class CorruptRecording(RuntimeError):
+    """A recording (or a part of one) whose size, checksum, key or content is not as written."""
+
+
+# --------------------------------------------------------------------------------- config
+@dataclass
+class RecordedRayleighBenardConfig(RayleighBenardConfig):
+    """The paper's Rayleigh-Benard flow (Sec. IV), recorded once and read back.
+
+    The solver fields are those of :class:`RayleighBenardConfig`; ``python -m
+    migration.simulate`` ignores the recording fields below. Times in free-fall units.
+    """
+
+    mach: float = 0.2  # the simulate default: free-fall velocity / lattice sound speed
+    spinup: float = 100.0  # free-fall times run from the conductive start before recording
+    interval: float = 0.05  # free-fall times between snapshots
+    recording_duration: float = 200.0  # free-fall times recorded (snapshots at 0..duration)
+    stored_resolution: int = 64  # nodes across H in the stored fields (resolution / even k)
+    stored_dtype: str = "float16"  # "float16" or "float32"
+    cache_dir: str = "outputs/recordings"  # where recordings are found or produced
+    recording_path: str | None = None  # a recording file to use instead; its key must match
+    velocity_scale: float = 1.0  # k: the flow read is u = k u_ff(x, k t) (RecordedFlow)
+
+    def check(self, prefix: str = "flow") -> None:
+        """Raise :class:`ConfigError` naming the first field out of range."""
+        validate(self)
+
+        def finite_in(name: str, low: float, high: float, allowed: str) -> None:
+            value = getattr(self, name)
+            ok = isinstance(value, int | float) and math.isfinite(value) and low <= value <= high
+            require(ok, f"{prefix}.{name}", value, allowed)
+
+        finite_in("spinup", 0.0, 1e5, "a finite number of free-fall times in [0, 1e5]")
+        finite_in("recording_duration", 1e-9, 1e5, "a finite number of free-fall times in (0, 1e5]")
+        finite_in(
+            "interval", 1e-9, self.recording_duration, "a finite time in (0, recording_duration]"
+        )
+        intervals = self.recording_duration / self.interval
+        require(
+            abs(intervals - round(intervals)) < 1e-6 * max(1.0, intervals)
+            and round(intervals) < MAX_SNAPSHOTS,
+            f"{prefix}.recording_duration",
+            self.recording_duration,
+            f"a whole number (< {MAX_SNAPSHOTS}) of intervals of {self.interval}",
+        )
+        steps_per_interval = self.interval * self.resolution / (self.mach * 3**-0.5)
+        require(
+            steps_per_interval >= 1,
+            f"{prefix}.interval",
+            self.interval,
+            f"at least one lattice step ({1 / steps_per_interval * self.interval:.3g})",
+        )
+        factor = self.resolution / self.stored_resolution if self.stored_resolution > 0 else 0
+        nx = self.shape[1]
+        require(
+            isinstance(self.stored_resolution, int)
+            and 2 <= self.stored_resolution <= self.resolution
+            and factor == int(factor)
+            and (factor == 1 or factor % 2 == 0)
+            and nx % int(factor) == 0,
+            f"{prefix}.stored_resolution",
+            self.stored_resolution,
+            f"resolution={self.resolution} divided by 1 or an even whole number that also "
+            f"divides the {nx} nodes across L",
+        )
+        require(
+            self.stored_dtype in STORED_DTYPES,
+            f"{prefix}.stored_dtype",
+            self.stored_dtype,
+            f"one of {sorted(STORED_DTYPES)}",
+        )
+        require(
+            isinstance(self.cache_dir, str) and self.cache_dir.strip() != "",
+            f"{prefix}.cache_dir",
+            self.cache_dir,
+            "a folder path",
+        )
+        require(
+            self.recording_path is None or str(self.recording_path).strip() != "",
+            f"{prefix}.recording_path",
+            self.recording_path,
+            "null or a recording file (.pt)",
+        )
+        finite_in("velocity_scale", 1e-9, 1e3, "a finite number in (0, 1e3]")
+
+    @property
+    def snapshots(self) -> int:
+        """Number of stored snapshots, at times ``0, interval, ..., recording_duration``."""
+        return round(self.recording_duration / self.interval) + 1
+
+    def build(self, device: str | torch.device = "cpu", progress: bool = True) -> RecordedFlow:
+        """Find or produce the recording (:func:`migration.record.ensure_recording`), load it."""
+        from migration.record import ensure_recording  # the producer drives the solver
+
+        path = ensure_recording(self, progress=progress)
+        return load_recording(path, self.velocity_scale, device, expected_key=recording_key(self))
+
+
+# --------------------------------------------------------------------------------- key
+def recording_key(cfg: RecordedRayleighBenardConfig) -> dict[str, Any]:
+    """Everything that determines a recording's numbers, as plain JSON values."""
+    return {"format": FORMAT_VERSION, **{name: _plain(getattr(cfg, name)) for name in KEY_FIELDS}}
+
+
+def spinup_key(cfg: RecordedRayleighBenardConfig) -> dict[str, Any]:
+    """Everything that determines the solver state at the end of the spin-up."""
+    return {"format": FORMAT_VERSION, **{n: _plain(getattr(cfg, n)) for n in SPINUP_KEY_FIELDS}}
+
+
+def key_name(prefix: str, key: dict[str, Any]) -> str:
+    """A file name stem for ``key``: readable parameters, then 12 hex digits of its SHA-256.
+
+    Stems contain dots (``pr0.71``): add suffixes with ``f"{stem}.pt"``, not ``with_suffix``.
+    """
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+    ra = f"{key['ra']:.3g}".replace("e+0", "e").replace("e+", "e")
+    readable = f"ra{ra}-pr{key['pr']:g}-g{key['aspect_ratio']:g}-n{key['resolution']}"
+    return f"{prefix}-{readable}-{digest}"
+
+
+def recording_name(cfg: RecordedRayleighBenardConfig) -> str:
+    return key_name("rb", recording_key(cfg))
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, bool | int | str) or value is None:
+        return value
+    return float(value)
+
+
+def check_key(found: dict[str, Any], expected: dict[str, Any], path: Path) -> None:
+    """Raise :class:`ConfigError` naming ``flow.<field>`` for the first field that differs."""
+    for name, value in expected.items():
+        if found.get(name) != value:
+            field = "recording format" if name == "format" else f"flow.{name}"
+            raise ConfigError(
+                f"{field}={value!r} is not allowed: the recording {path} has "
+                f"{name}={found.get(name)!r}"
+            )
+
+
+# --------------------------------------------------------------------------------- storage
+def sha256_hex(data: bytes | memoryview) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def write_verified(path: Path, obj: Any) -> dict[str, Any]:
+    """``torch.save(obj)`` atomically; return ``{"file", "bytes", "sha256"}`` as written."""
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    data = buffer.getbuffer()
+    write_atomic(path, lambda file: file.write(data))
+    return {"file": path.name, "bytes": len(data), "sha256": sha256_hex(data)}
+
+
+def read_verified(path: Path, record: dict[str, Any]) -> Any:
+    """Load ``path`` after checking its size and SHA-256 against ``record``.
+
+    Raises:
+        CorruptRecording: the file is missing, truncated, altered or not a torch file.
+    """
+    if not path.is_file():
+        raise CorruptRecording(f"recording file {path} is missing")
+    data = path.read_bytes()
+    if len(data) != record.get("bytes"):
+        raise CorruptRecording(
+            f"recording file {path} is corrupt: {len(data)} bytes, written with "
+            f"{record.get('bytes')} (truncated or altered)"
+        )
+    if sha256_hex(data) != record.get("sha256"):
+        raise CorruptRecording(f"recording file {path} is corrupt: its SHA-256 does not match")
+    try:
+        return torch.load(io.BytesIO(data), weights_only=True)
+    except Exception as error:  # a file that hashes right but is not a torch file
+        raise CorruptRecording(f"recording file {path} cannot be read: {error}") from None
+
+
+def metadata_path(path: Path) -> Path:
+    """The JSON metadata beside a recording ``<name>.pt``: ``<name>.json``."""
+    return Path(path).with_suffix(".json")
+
+
+def read_metadata(path: Path) -> dict[str, Any]:
+    """The metadata of recording ``path``; :class:`CorruptRecording` if missing or unreadable."""
+    meta_path = metadata_path(path)
+    try:
+        meta = json.loads(meta_path.read_text())
+    except FileNotFoundError:
+        raise CorruptRecording(f"recording {path} has no metadata file {meta_path.name}") from None
+    except (OSError, ValueError) as error:
+        raise CorruptRecording(f"recording metadata {meta_path} cannot be read: {error}") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("file"), dict) or "key" not in meta:
+        raise CorruptRecording(f"recording metadata {meta_path} lacks its file record or key")
+    return meta
+
+
+def read_recording(path: Path, expected_key: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The verified content of recording ``path``: ``{"key", "times", "velocity", "temperature"}``.
+
+    Raises:
+        CorruptRecording: the file or its metadata is missing, corrupt or inconsistent.
+        ConfigError: ``expected_key`` differs from the recording's key (names the field).
+    """
+    path = Path(path)
+    meta = read_metadata(path)
+    content = read_verified(path, meta["file"])
+    if not isinstance(content, dict) or content.get("key") != meta["key"]:
+        raise CorruptRecording(f"recording file {path} does not hold the key of its metadata")
+    _check_content(content, path)
+    if expected_key is not None:
+        check_key(content["key"], expected_key, path)
+    return content
+
+
+def _check_content(content: dict[str, Any], path: Path) -> None:
+    velocity, temperature, times = content["velocity"], content["temperature"], content["times"]
+    s = times.shape[0]
+    ok = (
+        velocity.dim() == 4
+        and velocity.shape[:2] == (s, 2)
+        and temperature.shape == (s, *velocity.shape[2:])
+        and s >= 2
+    )
+    if not ok:
+        raise CorruptRecording(
+            f"recording file {path} has inconsistent shapes: velocity {tuple(velocity.shape)}, "
+            f"temperature {tuple(temperature.shape)}, times {tuple(times.shape)}"
+        )
+
+
+def load_recording(
+    path: str | Path,
+    velocity_scale: float = 1.0,
+    device: str | torch.device = "cpu",
+    expected_key: dict[str, Any] | None = None,
+) -> RecordedFlow:
+    """A :class:`RecordedFlow` from a verified recording file (see :func:`read_recording`)."""
+    content = read_recording(Path(path), expected_key)
+    flow = RecordedFlow(
+        content["velocity"], content["temperature"], content["times"], velocity_scale
+    )
+    return flow.to(device)
+
+
+# --------------------------------------------------------------------------------- flow
+class RecordedFlow(Flow):
+    """A flow read from ``S`` stored snapshots on a uniform grid of cell-centred nodes.
+
+    Node ``(j, i)`` of an ``ny x nx`` snapshot sits at ``x = (i + 1/2) / ny``,
+    ``y = (j + 1/2) / ny`` (free-fall lengths, ``H = 1``, ``L = nx / ny``); the no-slip walls
+    lie half a node spacing beyond the outer nodes. Values are bilinear in space and linear in
+    time (one trilinear ``grid_sample`` over ``(t, y, x)``) on the snapshots framed by one
+    ring of ghost nodes that put the wall values on the walls: between a wall and the first
+    node the velocity goes linearly to zero, the temperature linearly to +0.5 (bottom) or
+    -0.5 (top), and it is constant (zero gradient) towards the adiabatic sides.
+
+    Units: with ``velocity_scale = k`` the flow the caller sees is ``u(x, t) = k u_ff(x, k t)``
+    and ``T(x, t) = T_ff(x, k t)``: velocities in a unit ``1/k`` of the free-fall velocity,
+    times in a unit ``1/k`` times the free-fall time. Lengths stay in ``H``.
+
+    Time range: ``t`` must lie in ``[0, duration]`` (caller units, ``duration =
+    recording duration / k``); a time beyond either end by more than ``1e-4 duration`` (more
+    than the float rounding of accumulated time steps) raises ``ValueError``, and one within
+    that margin reads the end snapshot. Positions outside the domain read the nearest wall
+    point (zero velocity, the wall's temperature). Each of the N points reads its own time.
+
+    Args:
+        velocity: ``[S, 2, ny, nx]`` snapshots of ``(u, v)``, free-fall units (any float dtype).
+        temperature: ``[S, ny, nx]`` snapshots of ``(T - T0) / dT``.
+        times: ``[S]`` snapshot times, free-fall units: ``0, dt, 2 dt, ...`` (uniform).
+        velocity_scale: ``k`` above.
+    """
+
+    def __init__(
+        self,
+        velocity: Tensor,
+        temperature: Tensor,
+        times: Tensor,
+        velocity_scale: float = 1.0,
+    ):
+        super().__init__()
+        snapshots, _, ny, nx = velocity.shape
+        times = torch.as_tensor(times, dtype=torch.float64)
+        if snapshots < 2 or times.shape != (snapshots,) or temperature.shape != (snapshots, ny, nx):
+            raise ValueError(
+                f"RecordedFlow needs >= 2 snapshots with velocity [S, 2, ny, nx], temperature "
+                f"[S, ny, nx] and times [S]; got {tuple(velocity.shape)}, "
+                f"{tuple(temperature.shape)}, {tuple(times.shape)}"
+            )
+        interval = float(times[1] - times[0])
+        uniform = torch.allclose(times, interval * torch.arange(snapshots, dtype=torch.float64))
+        if not (interval > 0 and uniform):
+            raise ValueError("RecordedFlow needs snapshot times 0, dt, 2 dt, ... (uniform, dt > 0)")
+        if not (math.isfinite(velocity_scale) and velocity_scale > 0):
+            raise ValueError(f"velocity_scale={velocity_scale!r} must be a finite number > 0")
+        self.height = 1.0
+        self.length = nx / ny  # = Gamma
+        self.node_spacing = 1.0 / ny  # free-fall lengths
+        self.interval_ff = interval
+        self.duration_ff = interval * (snapshots - 1)
+        self.velocity_scale = float(velocity_scale)
+        # [1, C, S, ny + 2, nx + 2] float32: channels first, time as the depth of grid_sample
+        velocity_nodes = _framed_velocity(velocity)[None]
+        self._max_speed_ff = _max_speed(velocity_nodes[0])
+        self.register_buffer("velocity_nodes", velocity_nodes, persistent=False)
+        self.register_buffer(
+            "temperature_nodes", _framed_temperature(temperature)[None, None], persistent=False
+        )
+
+    # --- Flow interface --------------------------------------------------------------------
+    @property
+    def max_speed(self) -> float:
+        """``k`` times the largest node speed over the recording: no interpolated |u| exceeds it."""
+        return self.velocity_scale * self._max_speed_ff
+
+    @property
+    def duration(self) -> float:
+        """The readable time span ``[0, duration]``, caller units (free-fall duration / k)."""
+        return self.duration_ff / self.velocity_scale
+
+    @property
+    def interval(self) -> float:
+        """Time between snapshots, caller units."""
+        return self.interval_ff / self.velocity_scale
+
+    @property
+    def snapshots(self) -> int:
+        return self.velocity_nodes.shape[2]
+
+    def velocity(self, pos: Tensor, t: Tensor) -> Tensor:
+        """``k u_ff(pos, k t)``: ``[N, 2]`` from positions ``[N, 2]`` and times ``[N]``."""
+        return self.velocity_scale * self._sample(self.velocity_nodes, pos, t)
+
+    def temperature(self, pos: Tensor, t: Tensor) -> Tensor:
+        """``T_ff(pos, k t)`` ``[N]`` (in [-0.5, 0.5]) at positions ``[N, 2]``, times ``[N]``."""
+        return self._sample(self.temperature_nodes, pos, t)[:, 0]
+
+    # --- sampling -------------------------------------------------------------------------
+    def _sample(self, nodes: Tensor, pos: Tensor, t: Tensor) -> Tensor:
+        """Trilinear read of ``nodes`` ``[1, C, S, ny+2, nx+2]`` at N points: ``[N, C]``."""
+        grid = self._grid(pos, t)  # [1, 1, 1, N, 3]
+        values = F.grid_sample(nodes, grid, mode="bilinear", align_corners=True)  # [1,C,1,1,N]
+        return values[0, :, 0, 0].transpose(0, 1).to(pos.dtype)
+
+    def _grid(self, pos: Tensor, t: Tensor) -> Tensor:
+        """grid_sample coordinates ``(x, y, t)`` in ``[-1, 1]``, ``[1, 1, 1, N, 3]`` float32."""
+        time_ff = self._checked_time_ff(t)  # [N]
+        x = pos[:, 0].float().clamp(0.0, self.length)
+        y = pos[:, 1].float().clamp(0.0, self.height)
+        _, _, snapshots, rows, cols = self.velocity_nodes.shape
+        # framed node p sits at (p - 1/2) h: p = x / h + 1/2, and align_corners maps 0..n-1
+        col = x / self.node_spacing + 0.5
+        row = y / self.node_spacing + 0.5
+        frame = time_ff / self.interval_ff
+        grid = torch.stack(
+            (
+                2.0 * col / (cols - 1) - 1.0,
+                2.0 * row / (rows - 1) - 1.0,
+                2.0 * frame / (snapshots - 1) - 1.0,
+            ),
+            dim=-1,
+        )
+        return grid.view(1, 1, 1, -1, 3)
+
+    def _checked_time_ff(self, t: Tensor) -> Tensor:
+        """Free-fall times ``k t`` ``[N]`` float32; ValueError beyond ``[0, duration]``."""
+        time_ff = self.velocity_scale * t.float()
+        margin = 1e-4 * self.duration_ff
+        if t.numel() and bool(((time_ff < -margin) | (time_ff > self.duration_ff + margin)).any()):
+            low, high = float(t.min()), float(t.max())
+            raise ValueError(
+                f"RecordedFlow read at t in [{low:.6g}, {high:.6g}], outside the recording "
+                f"[0, {self.duration:.6g}] (caller units, velocity_scale={self.velocity_scale:g})"
+            )
+        return time_ff.clamp(0.0, self.duration_ff)
+
+    def extra_repr(self) -> str:
+        _, _, snapshots, rows, cols = self.velocity_nodes.shape
+        return (
+            f"snapshots={snapshots}, nodes={rows - 2}x{cols - 2}, "
+            f"duration_ff={self.duration_ff:g}, velocity_scale={self.velocity_scale:g}"
+        )
+
+
+def _max_speed(velocity_nodes: Tensor) -> float:
+    """Largest ``|u|`` over the nodes of ``[2, S, ny+2, nx+2]``, snapshot by snapshot."""
+    speed_squared = (velocity_nodes[0].square() + velocity_nodes[1].square()).amax(dim=(-2, -1))
+    return float(speed_squared.max().sqrt())
+
+
+def _framed_velocity(velocity: Tensor) -> Tensor:
+    """``[S, 2, ny, nx]`` -> ``[2, S, ny+2, nx+2]`` float32, channels first; ghost nodes
+    ``-u`` put ``u = 0`` on the no-slip walls."""
+    framed = _frame(velocity.transpose(0, 1))
+    _mirror(framed, dim=-1, bottom_wall=0.0, top_wall=0.0, odd=True)
+    _mirror(framed, dim=-2, bottom_wall=0.0, top_wall=0.0, odd=True)
+    return framed
+
+
+def _framed_temperature(temperature: Tensor) -> Tensor:
+    """``[S, ny, nx]`` -> ``[S, ny+2, nx+2]`` float32: ghosts ``2 T_wall - T`` at the bottom
+    and top (the wall value on the wall), copies at the adiabatic sides (zero gradient)."""
+    framed = _frame(temperature)
+    _mirror(framed, dim=-1, bottom_wall=0.0, top_wall=0.0, odd=False)
+    _mirror(framed, dim=-2, bottom_wall=HOT_WALL, top_wall=COLD_WALL, odd=True)
+    return framed
+
+
+def _frame(field: Tensor) -> Tensor:
+    """A float32 ``[..., ny+2, nx+2]`` copy of ``field`` ``[..., ny, nx]``, ghost ring unset."""
+    *lead, ny, nx = field.shape
+    framed = torch.empty(*lead, ny + 2, nx + 2, dtype=torch.float32, device=field.device)
+    framed[..., 1:-1, 1:-1] = field
+    return framed
+
+
+def _mirror(framed: Tensor, dim: int, bottom_wall: float, top_wall: float, odd: bool) -> None:
+    """Fill the two ghost lines along ``dim``: ``2 wall - inner`` (odd) or ``inner`` (even)."""
+    size = framed.shape[dim]
+    for ghost, inner, wall in ((0, 1, bottom_wall), (size - 1, size - 2, top_wall)):
+        values = framed.narrow(dim, inner, 1)
+        framed.narrow(dim, ghost, 1).copy_(2.0 * wall - values if odd else values)
