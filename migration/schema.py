@@ -19,7 +19,7 @@ from migration.agents.sac import SACConfig
 from migration.checks import require
 from migration.envs import TaskParams
 from migration.flows.double_gyre import DoubleGyreConfig
-from migration.flows.lbm.rb_schema import RayleighBenardConfig
+from migration.flows.recording import RecordedRayleighBenardConfig
 
 
 # --------------------------------------------------------------------------------- task
@@ -166,7 +166,7 @@ def register() -> None:
     store.store(group="flow", name="double_gyre_schema", node=DoubleGyreConfig)
     store.store(group="agent", name="sac_schema", node=SACConfig)
     # known to the flow group so that flow=rayleigh_benard composes and is refused by name
-    store.store(group="flow", name="rayleigh_benard_schema", node=RayleighBenardConfig)
+    store.store(group="flow", name="rayleigh_benard_schema", node=RecordedRayleighBenardConfig)
 
 
 def flow_domain(flow_cfg: Any) -> tuple[float, float]:
