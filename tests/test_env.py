@@ -70,50 +70,95 @@ def test_observation_layout_and_normalisation(observe_goal, observe_phase, size)
     torch.testing.assert_close(x_scaled, td["position"][:, 0] - 1.0)  # 2x/2 - 1
 
 
+class WarmUniformFlow(UniformFlow):
+    """A uniform flow with the temperature ``T = 0.2 y - 0.01 t``."""
+
+    def temperature(self, pos, t):
+        return 0.2 * pos[:, 1] - 0.01 * t
+
+
 # Two agents that one step at rest (dt 0.1) in the flow (0.3, -0.4) carries to hand-picked
 # states: (1.5, 0.3) at t = 5 and (2.25, 1.2) at t = 14.5, on [0, 3] x [0, 1.5] with a maximum
 # speed of 0.8, a period of 4, the goal (0.75, 0.6) and t_max 20.
 OBSERVED_FLOW = dict(u=(0.3, -0.4), length=3.0, height=1.5, max_speed=0.8, period=4.0)
 OBSERVED_TASK = dict(goal=(0.75, 0.6), t_max=20.0, dt=0.1)
 ARRIVE_AT = [[1.5, 0.3], [2.25, 1.2]], [5.0, 14.5]
-HALF_ROOT2 = math.sqrt(0.5)
-HAND_COLUMNS = {  # the observation's parts, in order
+ROOT_HALF = math.sqrt(0.5)
+HAND_COLUMNS = {  # the observation's parts, in order, each [agent][column]
     "position 2x/L - 1, 2y/H - 1": [[0.0, -0.6], [0.5, 0.6]],
     "fluid velocity / max_speed": [[0.375, -0.5], [0.375, -0.5]],
     "time 2t/t_max - 1": [[-0.5], [0.45]],
     "goal vector (goal - x) / (L, H)": [[-0.25, 0.2], [-0.5, -0.4]],
-    "phase cos, sin of 2 pi t / period": [[0.0, 1.0], [-HALF_ROOT2, -HALF_ROOT2]],  # 2.5, 7.25 pi
+    "phase cos, sin of 2 pi t / period": [[0.0, 1.0], [-ROOT_HALF, -ROOT_HALF]],  # 2.5, 7.25 pi
+    "temperature 2 T": [[0.02], [0.19]],
+}
+# Released at flow-time offsets 1 and 2, the agents read the flow at t = 6 and 16.5; their own
+# clock (position and time columns) is unchanged.
+OFFSETS = (1.0, 2.0)
+OFFSET_COLUMNS = {
+    **HAND_COLUMNS,
+    "phase cos, sin of 2 pi t / period": [[-1.0, 0.0], [ROOT_HALF, ROOT_HALF]],  # 3, 8.25 pi
+    "temperature 2 T": [[0.0], [0.15]],
+}
+OPTIONS = {  # observe_goal, observe_phase, observe_temperature
+    "plain": (False, False, False),
+    "goal": (True, False, False),
+    "phase": (False, True, False),
+    "temperature": (False, False, True),
+    "all": (True, True, True),
 }
 
 
-@pytest.mark.parametrize(
-    "observe_goal, observe_phase",
-    [(False, False), (True, False), (False, True), (True, True)],
-    ids=["plain", "goal", "phase", "goal+phase"],
-)
-def test_every_observation_column_is_the_hand_computed_value(observe_goal, observe_phase):
-    env = make_env(
-        UniformFlow(**OBSERVED_FLOW),
-        n=2,
+def observe_at_hand_picked_states(options, offsets=None):
+    observe_goal, observe_phase, observe_temperature = OPTIONS[options]
+    task = TaskParams(
         observe_goal=observe_goal,
         observe_phase=observe_phase,
+        observe_temperature=observe_temperature,
         **OBSERVED_TASK,
     )
+    release_offsets = None if offsets is None else torch.tensor(offsets)
+    flow = WarmUniformFlow(**OBSERVED_FLOW)
+    env = MigrationEnv(flow, task, num_agents=2, release_offsets=release_offsets)
     positions, times = ARRIVE_AT
     before = torch.tensor(positions) - 0.1 * torch.tensor(OBSERVED_FLOW["u"])
     nxt = step_from(env, before, torch.tensor(times) - 0.1, torch.zeros(2, 2))
     observation = nxt["observation"]
     parts = list(HAND_COLUMNS)
-    parts = parts[:3] + parts[3:4] * observe_goal + parts[4:] * observe_phase
+    parts = parts[:3] + [part for part, on in zip(parts[3:], OPTIONS[options], strict=True) if on]
     assert observation.shape == (2, env.observation_size)
-    assert env.observation_size == sum(len(HAND_COLUMNS[p][0]) for p in parts)
-    column = 0
-    for part in parts:
-        expected = torch.tensor(HAND_COLUMNS[part])
-        width = expected.shape[-1]
-        got = observation[:, column : column + width]
+    return observation, parts
+
+
+def assert_columns(observation, parts, hand):
+    widths = [len(hand[part][0]) for part in parts]
+    assert observation.shape[-1] == sum(widths)
+    for part, got in zip(parts, observation.split(widths, dim=-1), strict=True):
+        expected = torch.tensor(hand[part])
         torch.testing.assert_close(got, expected, msg=lambda m, part=part: f"{part}: {m}")
-        column += width
+
+
+@pytest.mark.parametrize("options", OPTIONS)
+def test_every_observation_column_is_the_hand_computed_value(options):
+    assert_columns(*observe_at_hand_picked_states(options), HAND_COLUMNS)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        "temperature",
+        pytest.param(
+            "phase",
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="source bug: the phase is taken of the agent's clock t, not of the flow's "
+                "time flow_time_offset + t at which the agent reads the velocity",
+            ),
+        ),
+    ],
+)
+def test_a_release_at_a_flow_time_offset_observes_the_flow_at_that_time(options):
+    assert_columns(*observe_at_hand_picked_states(options, OFFSETS), OFFSET_COLUMNS)
 
 
 def test_a_released_agent_observes_the_double_gyre_at_its_start():
@@ -259,7 +304,7 @@ def assert_kept(td, reference):
 def test_agents_that_end_are_released_afresh_while_the_others_run_on():
     env = make_env(n=4, **MERGE_TASK)
     td = env.reset()
-    for step in range(3):
+    for _ in range(3):
         stepped, td = env.step_and_maybe_reset(push(td))
     ended = stepped["next", "done"].squeeze(-1)
     assert torch.equal(ended, ENDED), "the setup: agents 0 and 1 leave on the third step"
@@ -346,16 +391,20 @@ def test_time_limit_counts_steps_exactly():
 
 
 def test_running_state_restores_every_agent_exactly():
-    env = make_env(DoubleGyre(), n=8, random_start_fraction=1.0)
+    task = dict(random_start_fraction=1.0, random_start_time=0.5, t_max=1.0)
+    env = make_env(DoubleGyre(), n=8, **task)
     td = env.reset()
-    for _ in range(30):  # some agents end and are released again on the way
+    ended = torch.zeros(8, dtype=torch.bool)
+    for _ in range(27):  # episodes of 5 to 10 steps: every agent ends and is released again
         td["action"] = torch.rand(8, 2) * 2 - 1
-        td = env.step_and_maybe_reset(td)[1]
+        stepped, td = env.step_and_maybe_reset(td)
+        ended |= stepped["next", "done"].squeeze(-1)
+    assert ended.all() and (td["time"] > 0).any()
     saved, rng = env.running_state(), env.generator.get_state()
     for key in ("position", "time", "E_propel", "episode_return"):
         torch.testing.assert_close(saved[key], td[key])
 
-    fresh = make_env(DoubleGyre(), n=8, random_start_fraction=1.0)
+    fresh = make_env(DoubleGyre(), n=8, **task)
     fresh.restore(saved)
     fresh.generator.set_state(rng)
     again = fresh.reset()
