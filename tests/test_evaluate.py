@@ -10,19 +10,36 @@ from migration.evaluate import angle_correlation
 from tests.test_env import UniformFlow
 
 
-def test_angle_correlation_of_aligned_and_opposed_turns():
-    theta = torch.linspace(-1.0, 1.0, 50)
-    u = torch.stack([torch.cos(theta), torch.sin(theta)], -1)
-    assert angle_correlation(0.1 * u, u) == pytest.approx(1.0)
-    mirrored = torch.stack([torch.cos(-theta), torch.sin(-theta)], -1)
-    assert angle_correlation(mirrored, u) == pytest.approx(-1.0)
+def unit(theta: torch.Tensor) -> torch.Tensor:
+    return torch.stack([torch.cos(theta), torch.sin(theta)], -1)
+
+
+# Fluid angles 0.2 ... 1.2 rad from +x: away from zero, so that a correlation of the angles
+# without their means subtracted gives other values than eq. 9 (a Pearson correlation).
+THETA_FLUID = torch.linspace(0.2, 1.2, 50, dtype=torch.float64)
+
+
+@pytest.mark.parametrize(
+    "theta_propel, expected",
+    [
+        (THETA_FLUID, 1.0),  # the same turns
+        (THETA_FLUID - 0.5, 1.0),  # the same turns, 0.5 rad to the right: uncentred 0.84
+        (1.4 - THETA_FLUID, -1.0),  # mirrored turns over the same angles: uncentred +0.70
+    ],
+    ids=["aligned", "aligned, turned", "opposed"],
+)
+def test_angle_correlation_of_aligned_and_opposed_turns(theta_propel, expected):
+    u_fluid = 0.3 * unit(THETA_FLUID)
+    assert angle_correlation(0.1 * unit(theta_propel), u_fluid) == pytest.approx(expected)
 
 
 def test_angle_correlation_of_unrelated_directions_is_small():
+    """Independent angles, both 0.5 ... 1.5 rad from +x, of unrelated speeds: C ~ 0 (an
+    uncentred correlation would give 0.92)."""
     gen = torch.Generator().manual_seed(0)
-    a = torch.randn(20000, 2, generator=gen)
-    b = torch.randn(20000, 2, generator=gen)
-    assert abs(angle_correlation(a, b)) < 0.03
+    theta_a, theta_b = 0.5 + torch.rand(2, 20000, generator=gen, dtype=torch.float64)
+    speed_a, speed_b = 0.1 + torch.rand(2, 20000, 1, generator=gen, dtype=torch.float64)
+    assert abs(angle_correlation(speed_a * unit(theta_a), speed_b * unit(theta_b))) < 0.03
 
 
 def leftward_route(samples: int = 400) -> tuple[torch.Tensor, torch.Tensor]:
@@ -30,10 +47,6 @@ def leftward_route(samples: int = 400) -> tuple[torch.Tensor, torch.Tensor]:
     gen = torch.Generator().manual_seed(1)
     theta_f = math.pi - 0.1 + 0.6 * torch.rand(samples, generator=gen)
     theta_p = theta_f - 0.3
-
-    def unit(theta: torch.Tensor) -> torch.Tensor:
-        return torch.stack([torch.cos(theta), torch.sin(theta)], -1)
-
     return 0.1 * unit(theta_p), 0.3 * unit(theta_f)
 
 
@@ -94,4 +107,4 @@ def test_a_policy_with_nan_actions_is_reported_not_scored():
         for param in actor.parameters():
             param.fill_(float("nan"))
     with pytest.raises(FloatingPointError, match="NaN"):
-        evaluate_policy(env, actor, {"name": "double_gyre"})
+        evaluate_policy(env, actor)
