@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import statistics
+import warnings
 
 import pytest
 import torch
@@ -16,6 +17,7 @@ from migration.flows.lbm import (
     SimulationDiverged,
 )
 from migration.flows.lbm.collision import collide_flow, collide_temperature
+from migration.flows.lbm.guards import check_resolution
 from migration.flows.lbm.layout import PaddedLayout
 from migration.flows.lbm.stencils import D2Q5, D2Q9
 from migration.flows.lbm.step import (
@@ -220,10 +222,26 @@ def test_guard_catches_nan():
         solver.step(5)
 
 
+# At Ra = 1e8, Nu ~ 0.138 Ra^0.285 = 26.3: three nodes across the thermal boundary layer
+# H / (2 Nu) need 6 Nu = 157.7, so 158 nodes across H.
+FINEST_REFUSED_AT_RA_1E8 = 157
+
+
 def test_too_coarse_resolution_is_refused():
-    with pytest.raises(ConfigError, match=r"flow.resolution=64 .* use flow.resolution>=1\d\d"):
+    with pytest.raises(ConfigError, match=r"flow.resolution=64 .* use flow.resolution>=158 "):
         RayleighBenardSolver(RayleighBenardConfig(ra=1e8, resolution=64))
-    RayleighBenardConfig(ra=1e8, resolution=256)  # the recommended default passes
+
+
+def test_the_coarsest_resolution_allowed_resolves_the_boundary_layer():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # neither refused nor warned about
+        check_resolution(RayleighBenardConfig(ra=1e8, resolution=FINEST_REFUSED_AT_RA_1E8 + 1))
+    coarse = RayleighBenardConfig(ra=1e8, resolution=FINEST_REFUSED_AT_RA_1E8)
+    with pytest.raises(ConfigError, match=r"^flow.resolution=157 .* use flow.resolution>=158 "):
+        check_resolution(coarse)
+    coarse.allow_coarse = True
+    with pytest.warns(UserWarning, match=r"^flow.resolution=157 is too coarse"):
+        check_resolution(coarse)
 
 
 @pytest.mark.parametrize(
