@@ -55,7 +55,8 @@ def test_training_writes_checkpoints_logs_and_evaluation(tiny_run):
     assert set(metrics) >= METRIC_KEYS
     assert metrics["flow"]["name"] == "double_gyre"
     assert 0.0 <= metrics["success_rate"] <= 1.0
-    assert metrics["E_propel_naive"] > 0
+    if metrics["success_rate"] == 0:  # no arrival: no naive twin to compare energies with
+        assert metrics["energy_ratio"] is None and metrics["E_propel_naive"] is None
     for figure in FIGURES:
         path = tiny_run / "eval" / figure
         assert path.stat().st_size > 10_000, figure  # a drawn PNG, not an empty file
@@ -112,41 +113,31 @@ def test_multirun_sweeps_the_flow_amplitude(tmp_path):
     assert amplitudes == [0.08, 0.12]
 
 
+# Refused before any work starts, through the real entry point. Every range check is tested at
+# its boundary on the dataclasses in tests/test_schema.py; here only what the entry point adds:
+# values Hydra or OmegaConf refuse while composing, the resume folder, and one range check
+# to show that validation runs and is reported in one line. On the tiny budget and a short
+# timeout, so that a missing check fails in seconds, not after a full training.
 BAD_CONFIGS = [
-    ("flow.A=-1", "flow.A"),
-    ("flow.A=abc", "flow.A"),
-    ("flow.eps=-0.5", "flow.eps"),
-    ("env.start=[3.0,1.0]", "env.start"),
-    ("env.goal=[2.0,1.0]", "env.goal"),
-    ("env.dt=0", "env.dt"),
-    ("env.t_max=-3", "env.t_max"),
-    ("env.arrival_radius=0", "env.arrival_radius"),
-    ("env.propel_max=0", "env.propel_max"),
-    ("agent.gamma=1.5", "agent.gamma"),
-    ("agent.hidden_sizes=[0]", "agent.hidden_sizes"),
-    ("flow=no_such_flow", "flow"),
-    ("flow.omega=-1", "flow.omega"),
-    ("env.num_agents=0", "env.num_agents"),
-    ("env.start=[2.0]", "env.start"),
-    ("env.random_start_fraction=1.5", "env.random_start_fraction"),
+    ("flow.A=abc", "flow.A"),  # the wrong type
+    ("flow=no_such_flow", "flow"),  # no such option
     ("agent=no_such_agent", "agent"),
-    ("agent.lr=0", "agent.lr"),
-    ("agent.batch_size=0", "agent.batch_size"),
-    ("agent.max_alpha=0.0001", "agent.max_alpha"),
-    ("train.total_frames=0", "train.total_frames"),
-    ("device=tpu", "device"),
     ("resume=/nonexistent/run", "resume"),
+    ("env.time_bonus=-1", "env.time_bonus"),  # a range check of migration.schema.validate
 ]
 
 
 @pytest.mark.parametrize("override, field", BAD_CONFIGS, ids=[o for o, _ in BAD_CONFIGS])
 def test_bad_config_fails_fast_naming_the_field(override, field, tmp_path):
-    result = run_module("migration.train", override, f"hydra.run.dir={tmp_path / 'run'}")
+    run = tmp_path / "run"
+    result = run_module(
+        "migration.train", *TINY_TRAIN, override, f"hydra.run.dir={run}", timeout=60
+    )
     assert result.returncode != 0
     message = result.stderr + result.stdout
     assert field in message, message[-2000:]
     assert "Traceback" not in message
-    assert not (tmp_path / "run" / "checkpoints").exists()
+    assert not (run / "checkpoints").exists()
 
 
 def test_stop_when_solved_keeps_and_evaluates_the_first_policy_that_meets_the_bar(carried_run):
@@ -158,3 +149,7 @@ def test_stop_when_solved_keeps_and_evaluates_the_first_policy_that_meets_the_ba
     assert last["progress"]["frames"] < 3072  # stopped there
     metrics = json.loads((run_dir / "eval" / "metrics.json").read_text())
     assert metrics["checkpoint"] == "solved.pt" and metrics["success_rate"] == 1.0
+    assert metrics["E_propel_naive"] > 0 and metrics["energy_ratio"] == pytest.approx(
+        metrics["E_propel_smart"] / metrics["E_propel_naive"]
+    )
+    assert metrics["energy_ratio_median"] == metrics["energy_ratio"]
