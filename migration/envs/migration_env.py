@@ -8,6 +8,7 @@ The environment knows nothing of training: it only turns actions into motion, en
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import torch
@@ -123,6 +124,9 @@ class MigrationEnv(EnvBase):
         self.generator = torch.Generator(device=self.device)
         self.set_seed(0 if seed is None else seed)
         self._state: TensorDictBase | None = None  # the state of all N agents after the last call
+        # partial resets since the last step, (released agents, reset mask [N]) in order: merged
+        # into _state only when running_state() asks, not on every step
+        self._pending_releases: list[tuple[TensorDictBase, torch.Tensor]] = []
         self._restore: TensorDictBase | None = None  # returned by the next full reset, once
 
     # ----------------------------------------------------------------------------- specs
@@ -199,6 +203,9 @@ class MigrationEnv(EnvBase):
         """State of all N agents after the last step or reset (resets merged), for checkpoints."""
         if self._state is None:
             raise RuntimeError("the environment has not been reset yet")
+        for released, mask in self._pending_releases:
+            self._state = released.where(mask, self._state)
+        self._pending_releases.clear()
         return self._state.clone()
 
     def restore(self, state: TensorDictBase) -> None:
@@ -221,16 +228,22 @@ class MigrationEnv(EnvBase):
         state = fresh.select(*STATE_KEYS)
         if mask is None or self._state is None:
             self._state = state
+            self._pending_releases.clear()
         else:
-            self._state = state.where(mask.reshape(self.batch_size), self._state)
+            self._pending_releases.append((state, mask.reshape(self.batch_size).clone()))
         return fresh
 
     def _fresh_agents(self) -> TensorDictBase:
         """Newly released agents, all N of them."""
+        return TensorDict(self.release_state(), batch_size=self.batch_size, device=self.device)
+
+    def release_state(self) -> dict[str, torch.Tensor]:
+        """Newly released agents, all N of them, as plain tensors: the entries of
+        :data:`STATE_KEYS` and the ``done``, ``terminated``, ``truncated`` flags (all False)."""
         pos, t, at_start, offset = self._release_points()
         u_fluid = self.flow.velocity(pos, (offset + t).squeeze(-1))
         zeros1 = torch.zeros_like(t)
-        return TensorDict(
+        return dict(
             observation=self._observe(pos, t, u_fluid, offset + t),
             position=pos,
             time=t,
@@ -245,22 +258,40 @@ class MigrationEnv(EnvBase):
             done=torch.zeros_like(at_start),
             terminated=torch.zeros_like(at_start),
             truncated=torch.zeros_like(at_start),
-            batch_size=self.batch_size,
-            device=self.device,
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         out = self._advance(tensordict)
         self._state = out.select(*STATE_KEYS)
+        self._pending_releases.clear()
         return out
 
     def _advance(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Kinematics, energies and reward of one step of all N agents."""
+        return TensorDict(
+            self.advance_state(tensordict, tensordict["action"]),
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def advance_state(
+        self, state: Mapping[str, torch.Tensor], action: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """One step of all N agents in plain torch: kinematics, energies, reward, outcome.
+
+        Args:
+            state: the entries of :data:`STATE_KEYS` (a tensordict or a dict of tensors).
+            action: ``[N, 2]`` in [-1, 1].
+
+        Returns:
+            the new state (:data:`STATE_KEYS`), ``reward`` ``[N, 1]`` and the ``done``,
+            ``terminated``, ``truncated`` flags ``[N, 1]``.
+        """
         task = self.task
-        pos, t = tensordict["position"], tensordict["time"]  # [N, 2], [N, 1]
-        offset = tensordict["flow_time_offset"]  # [N, 1]
+        pos, t = state["position"], state["time"]  # [N, 2], [N, 1]
+        offset = state["flow_time_offset"]  # [N, 1]
         u_fluid = self.flow.velocity(pos, (offset + t).squeeze(-1))  # [N, 2]
-        u_propel = task.propel_max * tensordict["action"].clamp(-1.0, 1.0)  # [N, 2]
+        u_propel = task.propel_max * action.clamp(-1.0, 1.0)  # [N, 2]
         u_agent = u_fluid + u_propel
         new_pos = pos + task.dt * u_agent  # dx/dt = u_agent, explicit Euler
         new_t = t + task.dt
@@ -270,24 +301,22 @@ class MigrationEnv(EnvBase):
         terminated = (outcome == ARRIVED) | (outcome == LEFT_DOMAIN)
         truncated = outcome == TIMED_OUT
         new_u_fluid = self.flow.velocity(new_pos, (offset + new_t).squeeze(-1))
-        return TensorDict(
+        return dict(
             observation=self._observe(new_pos, new_t, new_u_fluid, offset + new_t),
             position=new_pos,
             time=new_t,
             fluid_velocity=u_fluid,
             propel_velocity=u_propel,
-            E_propel=tensordict["E_propel"] + task.dt * e,
-            E_total=tensordict["E_total"] + task.dt * 0.5 * u_agent.square().sum(-1, keepdim=True),
-            episode_return=tensordict["episode_return"] + reward,
-            released_at_start=tensordict["released_at_start"],
+            E_propel=state["E_propel"] + task.dt * e,
+            E_total=state["E_total"] + task.dt * 0.5 * u_agent.square().sum(-1, keepdim=True),
+            episode_return=state["episode_return"] + reward,
+            released_at_start=state["released_at_start"],
             flow_time_offset=offset,
             outcome=outcome,
             reward=reward,
             done=terminated | truncated,
             terminated=terminated,
             truncated=truncated,
-            batch_size=self.batch_size,
-            device=self.device,
         )
 
     def reward(
