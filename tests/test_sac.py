@@ -5,7 +5,15 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
-from migration.agents.sac import SACConfig, learning_rate, make_actor, make_loss, make_qvalue
+from migration.agents.sac import (
+    SACConfig,
+    learning_rate,
+    make_actor,
+    make_loss,
+    make_optimizers,
+    make_qvalue,
+    make_update,
+)
 
 OBSERVATION_SIZE, BATCH = 7, 32
 
@@ -59,3 +67,26 @@ def test_learning_rate_is_constant_or_falls_along_a_cosine_to_its_final_value():
     assert learning_rate(1e-3, 1e-4, 0.5) == pytest.approx(5.5e-4)
     assert learning_rate(1e-3, 1e-4, 1.0) == pytest.approx(1e-4)
     assert learning_rate(1e-3, 1e-4, 1.3) == pytest.approx(1e-4)  # resumed past the end
+
+
+def trained_parameters(fused: bool, updates: int = 3) -> torch.Tensor:
+    """All parameters of the loss (actor, critics, targets, alpha), flat, after a few updates
+    from the same seed."""
+    torch.manual_seed(0)
+    cfg = SACConfig(hidden_sizes=[16], fused_adam=fused)
+    actor = make_actor(OBSERVATION_SIZE, Bounded(-1.0, 1.0, shape=(2,)), cfg.hidden_sizes)
+    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes)
+    loss, _ = make_loss(actor, qvalue, cfg)
+    update = make_update(loss, make_optimizers(loss, cfg.lr, fused=cfg.fused_adam), cfg)
+    for _ in range(updates):
+        losses = update(transitions(terminated=False, truncated=False))
+        assert set(losses.keys()) == {"loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"}
+    return torch.cat([p.detach().flatten() for p in loss.parameters()])
+
+
+def test_an_update_is_deterministic_for_a_seed_and_fused_adam_computes_the_same_step():
+    plain, fused = trained_parameters(fused=False), trained_parameters(fused=True)
+    assert torch.equal(plain, trained_parameters(fused=False))
+    assert torch.equal(fused, trained_parameters(fused=True))
+    assert torch.allclose(plain, fused, rtol=1e-5, atol=1e-6)
+    assert not torch.equal(plain, trained_parameters(fused=False, updates=0))  # they moved

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
+from tensordict import TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torchrl.data import TensorSpec
@@ -38,6 +41,13 @@ class SACConfig:
     # The TD target stops at a timeout as at any other end: time is in the observation, so
     # t = t_max is a terminal state of the task (Pardo et al. 2018), not a cut-off to bootstrap.
     timeout_is_terminal: bool = True
+    # How an update runs (none changes what it computes beyond float rounding; each is
+    # deterministic for a seed on the CPU). Measured by `python -m migration.bench sac`.
+    fused_adam: bool = True  # Adam's fused kernel: one pass over each parameter per step
+    # torch.compile the loss and its backward. Off: with torch 2.13 on an AVX-512 CPU the
+    # compiled update is slower than the eager one (the ReLU backward masks it stores as bool
+    # are written element by element); worth trying on other machines and on CUDA.
+    compile: bool = False
 
     def check(self, prefix: str = "agent") -> None:
         sizes = list(self.hidden_sizes)
@@ -142,12 +152,22 @@ def make_loss(actor, qvalue, cfg: Any) -> tuple[SACLoss, SoftUpdate]:
     return loss, SoftUpdate(loss, tau=cfg.tau)
 
 
-def make_optimizers(loss: SACLoss, lr: float) -> dict[str, torch.optim.Optimizer]:
-    """One Adam each for the actor, the critics and the entropy coefficient."""
+def make_optimizers(
+    loss: SACLoss, lr: float, fused: bool = False
+) -> dict[str, torch.optim.Optimizer]:
+    """One Adam each for the actor, the critics and the entropy coefficient.
+
+    ``fused`` (``SACConfig.fused_adam``) selects Adam's fused kernel, one pass over each
+    parameter, instead of a kernel per operation (on the CPU, one parameter at a time).
+    """
     return {
-        "actor": torch.optim.Adam(loss.actor_network_params.flatten_keys().values(), lr=lr),
-        "qvalue": torch.optim.Adam(loss.qvalue_network_params.flatten_keys().values(), lr=lr),
-        "alpha": torch.optim.Adam([loss.log_alpha], lr=lr),
+        "actor": torch.optim.Adam(
+            loss.actor_network_params.flatten_keys().values(), lr=lr, fused=fused
+        ),
+        "qvalue": torch.optim.Adam(
+            loss.qvalue_network_params.flatten_keys().values(), lr=lr, fused=fused
+        ),
+        "alpha": torch.optim.Adam([loss.log_alpha], lr=lr, fused=fused),
     }
 
 
@@ -164,15 +184,55 @@ def set_learning_rate(optimizers: dict[str, torch.optim.Optimizer], lr: float) -
             group["lr"] = lr
 
 
+LOGGED_KEYS = ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy")
+
+
 def sac_update(
-    loss: SACLoss, optimizers: dict[str, torch.optim.Optimizer], batch
-) -> dict[str, torch.Tensor]:
+    loss: SACLoss, optimizers: dict[str, torch.optim.Optimizer], batch: TensorDictBase
+) -> TensorDictBase:
     """One gradient step of actor, critics and alpha on a replay batch; returns the losses."""
-    out = loss(batch)
-    total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
     for optimizer in optimizers.values():
         optimizer.zero_grad(set_to_none=True)
-    total.backward()
+    out = loss(batch)
+    (out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]).backward()
     for optimizer in optimizers.values():
         optimizer.step()
-    return out.select("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy").detach()
+    return out.select(*LOGGED_KEYS).detach()
+
+
+def make_update(
+    loss: SACLoss, optimizers: dict[str, torch.optim.Optimizer], cfg: Any
+) -> Callable[[TensorDictBase], TensorDictBase]:
+    """``update(batch)``: :func:`sac_update` on a replay batch, compiled if ``cfg.compile``.
+
+    Returns the detached losses, ``alpha`` and ``entropy`` (scalars). The target networks are
+    not moved: the caller steps its ``SoftUpdate`` after each update. With ``cfg.compile`` the
+    loss and its backward run as ``torch.compile``d graphs (compiled on the first call, tens of
+    seconds); the optimiser steps stay eager (fused Adam is one kernel per parameter already).
+    """
+    if not cfg.compile:
+        return functools.partial(sac_update, loss, optimizers)
+    total_loss = _compiled_total_loss(loss)
+
+    def update(batch: TensorDictBase) -> TensorDictBase:
+        for optimizer in optimizers.values():
+            optimizer.zero_grad(set_to_none=True)
+        total, logged = total_loss(batch)
+        total.backward()  # Dynamo cannot trace backward(); AOTAutograd compiled its graph
+        for optimizer in optimizers.values():
+            optimizer.step()
+        return logged
+
+    return update
+
+
+def _compiled_total_loss(loss: SACLoss):
+    """``batch -> (total loss, logged values)`` under ``torch.compile``."""
+
+    @torch.compile(dynamic=False)
+    def total_loss(batch: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
+        out = loss(batch)
+        total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
+        return total, out.select(*LOGGED_KEYS).detach()
+
+    return total_loss

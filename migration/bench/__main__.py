@@ -1,4 +1,4 @@
-"""``python -m migration.bench {lbm,train} [--json FILE]``."""
+"""``python -m migration.bench {env,lbm,sac,train} [--json FILE] [--quick]``."""
 
 from __future__ import annotations
 
@@ -6,7 +6,9 @@ import argparse
 import importlib
 
 SUITES = {
+    "env": "migration.bench.env_throughput",  # agent-steps/s of the env against the raw kernel
     "lbm": "migration.bench.lbm",  # MLUPS of the Rayleigh-Benard LBM step vs the bandwidth bound
+    "sac": "migration.bench.sac_update",  # SAC updates/s: widths, batches, threads, compile
     "train": "migration.bench.time_to_solved",  # wall-clock until the double gyre meets the bar
 }
 

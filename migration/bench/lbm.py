@@ -1,4 +1,5 @@
-"""``python -m migration.bench lbm [--json FILE] [--threads N]``: MLUPS against the bandwidth bound.
+"""``python -m migration.bench lbm [--json FILE] [--threads N] [--quick]``: MLUPS against the
+bandwidth bound.
 
 Measures, in one run:
 
@@ -141,7 +142,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="float32")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--no-eager", action="store_true", help="skip the eager step")
+    parser.add_argument(
+        "--quick", action="store_true", help="a 64 x 32 lattice, the eager step only (seconds)"
+    )
     args = parser.parse_args(argv)
+    if args.quick:
+        args.nx, args.ny, args.steps = 64, 32, ROUNDS
     if args.threads:
         torch.set_num_threads(args.threads)
     device, dtype = torch.device(args.device), DTYPES[args.dtype]
@@ -151,25 +157,22 @@ def main(argv: list[str] | None = None) -> None:
     bytes_per_node = POPULATIONS_PER_NODE * 2 * itemsize
     state_bytes = POPULATIONS_PER_NODE * layout.size * itemsize
     bandwidth = copy_bandwidth(state_bytes, repeats=50, device=device)
-    dram_bandwidth = copy_bandwidth(1 << 30, repeats=3, device=device)
     bound = bandwidth / bytes_per_node / 1e6
     size = f"{args.nx}x{args.ny}_{args.dtype}"
     state_mib = f"{state_bytes / 2**20:.1f}MiB".replace(".", "p")
-    fused = compiled_fused_step(layout, dtype, device)
     records = [
-        Record(
-            f"lbm_step_compiled_{size}",
-            fused_mlups(fused, layout, dtype, device, args.steps),
-            "MLUPS",
-            bound,
-        ),
         Record(f"copy_bandwidth_state_sized_{state_mib}", bandwidth / 1e9, "GB/s"),
-        Record("copy_bandwidth_1GiB", dram_bandwidth / 1e9, "GB/s"),
         Record(f"bandwidth_bound_{bytes_per_node}B_per_node_at_state_sized_copy", bound, "MLUPS"),
     ]
-    reference = compiled_step(shape, dtype, device)
-    ref_mlups = reference_mlups(reference, shape, dtype, device, args.steps)
-    records.append(Record(f"lbm_reference_step_compiled_{size}", ref_mlups, "MLUPS", bound))
+    if not args.quick:  # the compiled steps take tens of seconds to compile
+        dram_bandwidth = copy_bandwidth(1 << 30, repeats=3, device=device)
+        records.append(Record("copy_bandwidth_1GiB", dram_bandwidth / 1e9, "GB/s"))
+        fused = compiled_fused_step(layout, dtype, device)
+        mlups = fused_mlups(fused, layout, dtype, device, args.steps)
+        records.insert(0, Record(f"lbm_step_compiled_{size}", mlups, "MLUPS", bound))
+        reference = compiled_step(shape, dtype, device)
+        ref_mlups = reference_mlups(reference, shape, dtype, device, args.steps)
+        records.append(Record(f"lbm_reference_step_compiled_{size}", ref_mlups, "MLUPS", bound))
     if not args.no_eager:
         eager_steps = max(ROUNDS, args.steps // 20)
         eager = fused_mlups(fused_step, layout, dtype, device, eager_steps)

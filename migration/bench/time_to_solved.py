@@ -1,10 +1,19 @@
-"""Wall-clock time until the default double-gyre agent meets the bar.
+"""Wall-clock time until the default double-gyre agent meets the bar, over seeds.
 
-``python -m migration.bench train [--json FILE] [--budget SECONDS] [train overrides ...]`` runs
-``python -m migration.train`` with its defaults (plus any overrides) in a fresh run folder and
-reports the time from launching the command to the first evaluation of the deterministic policy
-from the paper's start that meets ``solved`` (success, energy ratio, angle correlation, arrival
-time; see ``SolvedConfig``), with that evaluation's return and arrival time.
+``python -m migration.bench train [--seeds 0-4] [--json FILE] [--budget SECONDS] [--quick]
+[train overrides ...]`` runs ``python -m migration.train`` with its defaults (plus any overrides
+and ``seed=<s>``) once per seed, one after the other, each in a fresh run folder, and reports
+for each seed the time from launching the command to the first evaluation of the deterministic
+policy from the paper's start that meets ``solved`` (success, energy ratio, angle correlation,
+arrival time), with the frames and updates at that evaluation; and over the seeds the median,
+min and max of those times, frames and updates, and how many seeds met the bar.
+
+A seed that does not meet the bar within ``train.total_frames`` (or ``--budget``) counts as
+never: its time is null, and the median and max over the seeds are null once half of them
+(or one, for the max) never met it. Where ``evaluations.csv`` has the training loop's
+cumulative per-phase wall-clock columns (``collect_s``, ``update_s``, ``eval_s``,
+``checkpoint_s``, ``log_s``), each seed's time is split into them, plus ``startup_s`` (launch
+to the loop's start: imports, setup) and ``other_s`` (the rest of the loop).
 """
 
 from __future__ import annotations
@@ -12,60 +21,165 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from migration.bench.records import Record, report
 
+PHASES = ("collect", "update", "eval", "checkpoint", "log")
+# A training small enough for `--quick` (seconds): it need not meet the bar.
+QUICK_OVERRIDES = [
+    "env.num_agents=16",
+    "env.t_max=3.0",
+    "train.total_frames=2048",
+    "train.steps_per_batch=16",
+    "train.init_random_frames=512",
+    "train.eval_every_frames=1024",
+    "train.checkpoint_every_frames=1024",
+    "train.threads=1",
+    "agent.hidden_sizes=[16,16]",
+    "agent.batch_size=64",
+    "agent.updates_per_frame=0.05",
+    "eval.figures=false",
+]
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m migration.bench train", description=__doc__)
-    parser.add_argument("--json", help="write the records to this file")
-    parser.add_argument("--budget", type=float, default=1800, help="give up after this many s")
-    parser.add_argument("overrides", nargs="*", help="Hydra overrides for migration.train")
-    args = parser.parse_args(argv)
 
-    run_dir = Path(tempfile.mkdtemp(prefix="bench-train-"))
+def read_evaluations(run_dir: Path) -> list[dict[str, Any]]:
+    """Rows of ``<run_dir>/evaluations.csv``: numbers as float (None where empty), ``solved``
+    as bool; the columns the run wrote, phase columns included where present."""
+    path = Path(run_dir) / "evaluations.csv"
+    if not path.is_file():
+        return []
+    with open(path, newline="") as file:
+        rows = list(csv.DictReader(file))
+
+    def value(key: str, text: str | None) -> Any:
+        if key == "solved":
+            return text == "True"
+        return None if text in (None, "", "None") else float(text)
+
+    return [{key: value(key, text) for key, text in row.items()} for row in rows]
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-4"`` -> [0, 1, 2, 3, 4]; ``"0,3,7"`` -> [0, 3, 7]."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        first, _, last = part.partition("-")
+        seeds += list(range(int(first), int(last or first) + 1))
+    return seeds
+
+
+def train_one(seed: int, overrides: list[str], budget: float) -> dict[str, Any]:
+    """One training run to the bar; its first solved evaluation (or its best one)."""
+    run_dir = Path(tempfile.mkdtemp(prefix=f"bench-train-seed{seed}-"))
     command = [
         sys.executable,
         "-m",
         "migration.train",
         "train.stop_when_solved=true",
+        f"seed={seed}",
         f"hydra.run.dir={run_dir}",
-        *args.overrides,
+        *overrides,
     ]
     print("running:", " ".join(command), flush=True)
     launched = time.time()
     try:
-        subprocess.run(command, check=True, timeout=args.budget)
+        subprocess.run(command, check=True, timeout=budget)
     except subprocess.TimeoutExpired:
-        print(f"stopped after the budget of {args.budget:.0f} s", flush=True)
-    with open(run_dir / "evaluations.csv", newline="") as file:
-        rows = list(csv.DictReader(file))
-    solved = [r for r in rows if r["solved"] == "True"]
-    row = solved[0] if solved else max(rows, key=lambda r: float(r["return"]))
-    seconds = float(row["unix_time"]) - launched if solved else math.nan
+        print(f"stopped after the budget of {budget:.0f} s", flush=True)
+    rows = read_evaluations(run_dir)
+    solved = [row for row in rows if row["solved"]]
+    if solved:
+        row = solved[0]
+    elif rows:
+        row = max(rows, key=lambda r: -math.inf if r["return"] is None else r["return"])
+    else:
+        row = {}
+    return {
+        "seed": seed,
+        "run_dir": run_dir,
+        "solved": bool(solved),
+        "seconds": row["unix_time"] - launched if solved else math.nan,
+        "since_launch": row["unix_time"] - launched if row else math.nan,
+        "row": row,
+    }
+
+
+def seed_records(result: dict[str, Any]) -> list[Record]:
+    """Records of one seed: time, frames, updates, metrics and the split of its wall-clock."""
+    row, tag = result["row"], f"train/seed={result['seed']}"
 
     def number(key: str) -> float:
-        return float(row[key]) if row[key] not in ("", "None") else math.nan
+        return math.nan if row.get(key) is None else float(row[key])
 
-    print("first solved evaluation:" if solved else "never solved; the best evaluation:")
-    at = "solved" if solved else "best"
-    report(
-        [
-            Record("train/seconds_to_solved", seconds, "s"),
-            Record(f"train/frames_at_{at}", number("frames"), "frames"),
-            Record(f"train/updates_at_{at}", number("updates"), "updates"),
-            Record("train/return", number("return"), ""),
-            Record("train/arrival_time", number("arrival_time"), "t"),
-            Record("train/energy_ratio", number("energy_ratio"), ""),
-            Record("train/angle_correlation", number("angle_correlation"), ""),
-        ],
-        args.json,
-    )
+    records = [
+        Record(f"{tag}/seconds_to_solved", result["seconds"], "s"),
+        Record(f"{tag}/frames", number("frames"), "frames"),
+        Record(f"{tag}/updates", number("updates"), "updates"),
+        Record(f"{tag}/return", number("return"), ""),
+        Record(f"{tag}/arrival_time", number("arrival_time"), "t"),
+        Record(f"{tag}/energy_ratio", number("energy_ratio"), ""),
+        Record(f"{tag}/angle_correlation", number("angle_correlation"), ""),
+    ]
+    if all(row.get(f"{phase}_s") is not None for phase in PHASES):
+        total = result["since_launch"]  # launch to this evaluation
+        loop = number("wall_time")  # the loop's start to this evaluation
+        records.append(Record(f"{tag}/startup_s", total - loop, "s", total))
+        for phase in PHASES:
+            records.append(Record(f"{tag}/{phase}_s", number(f"{phase}_s"), "s", total))
+        spent = sum(number(f"{phase}_s") for phase in PHASES)
+        records.append(Record(f"{tag}/other_s", loop - spent, "s", total))
+    return records
+
+
+def summary_records(results: list[dict[str, Any]]) -> list[Record]:
+    """Median, min and max over the seeds (a seed that never met the bar counts as never)."""
+
+    def at_solved(key: str) -> list[float]:
+        return [float(r["row"][key]) if r["solved"] else math.inf for r in results]
+
+    def finite(value: float) -> float:
+        return value if math.isfinite(value) else math.nan
+
+    records = []
+    for name, values, unit in (
+        ("seconds_to_solved", [r["seconds"] if r["solved"] else math.inf for r in results], "s"),
+        ("frames_to_solved", at_solved("frames"), "frames"),
+        ("updates_to_solved", at_solved("updates"), "updates"),
+    ):
+        for statistic in (statistics.median, min, max):
+            label = statistic.__name__
+            records.append(Record(f"train/{name}/{label}", finite(statistic(values)), unit))
+    solved = sum(r["solved"] for r in results)
+    records.append(Record("train/seeds_solved", solved, "seeds", len(results)))
+    return records
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m migration.bench train", description=__doc__)
+    parser.add_argument("--json", help="write the records to this file")
+    parser.add_argument("--seeds", default="0", help="seeds, e.g. 0-4 or 0,2,3 (default 0)")
+    parser.add_argument("--budget", type=float, default=1800, help="give up a seed after s")
+    parser.add_argument("--quick", action="store_true", help="a tiny training per seed")
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides for migration.train")
+    args = parser.parse_args(argv)
+    overrides = [*QUICK_OVERRIDES, *args.overrides] if args.quick else args.overrides
+    results = []
+    records: list[Record] = []
+    for seed in parse_seeds(args.seeds):
+        results.append(train_one(seed, overrides, args.budget))
+        records += seed_records(results[-1])
+        state = "met the bar" if results[-1]["solved"] else "never met the bar; its best:"
+        print(f"seed {seed} {state} ({results[-1]['run_dir']})", flush=True)
+    records += summary_records(results)
+    print()
+    report(records, args.json)
 
 
 if __name__ == "__main__":

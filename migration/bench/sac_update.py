@@ -1,0 +1,186 @@
+"""``python -m migration.bench sac [--json FILE] [--quick]``: SAC updates per second.
+
+For every network width, batch size and thread count asked for, one run builds the same SAC
+loss several times, once per way of running an update, and measures them in interleaved
+rounds (each round times ``--updates`` updates of every mode in turn), so that a neighbour's
+burst on a shared machine slows all of them alike. Each figure is the median over the rounds.
+
+Modes:
+
+* ``eager``: :func:`migration.agents.sac.sac_update` with TorchRL's SACLoss and plain Adam;
+* ``fused``: the same with Adam's fused kernel (``agent.fused_adam``);
+* ``bf16``: ``fused`` under ``torch.autocast("cpu", torch.bfloat16)`` (matrix products in
+  bfloat16; measured for reference, not offered as an option: see docs/benchmarks.md);
+* ``compiled``: ``fused`` with the loss and its backward under ``torch.compile``
+  (``agent.compile``); its compile time is reported as ``sac/compile_s/...``.
+
+The limit of each figure is the update rate the same run's matrix products alone would allow:
+the measured rate of ``torch.mm`` at the update's widest product, ``[batch, w] @ [w, w]``, in
+FLOP/s, over the FLOP count of one update's products (as the profiler counts them).
+Records: ``sac/<mode>/2x<w>/batch=<b>/threads=<t>`` in updates/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import statistics
+import time
+from collections.abc import Callable
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded
+
+from migration.agents.sac import (
+    SACConfig,
+    make_actor,
+    make_loss,
+    make_optimizers,
+    make_qvalue,
+    make_update,
+)
+from migration.bench.records import Record, report
+
+OBSERVATION_SIZE, ACTION_SIZE = 7, 2  # the double gyre's observation with the goal vector
+MODES = ("eager", "fused", "bf16", "compiled")
+
+
+def replay_batch(batch_size: int, generator: torch.Generator) -> TensorDict:
+    """A replay batch ``[B]`` shaped like the training loop's (random values)."""
+
+    def flags() -> torch.Tensor:
+        return torch.zeros(batch_size, 1, dtype=torch.bool)
+
+    return TensorDict(
+        observation=torch.randn(batch_size, OBSERVATION_SIZE, generator=generator),
+        action=torch.rand(batch_size, ACTION_SIZE, generator=generator) * 2 - 1,
+        next=TensorDict(
+            observation=torch.randn(batch_size, OBSERVATION_SIZE, generator=generator),
+            reward=0.01 * torch.randn(batch_size, 1, generator=generator),
+            done=flags(),
+            terminated=flags(),
+            truncated=flags(),
+            batch_size=[batch_size],
+        ),
+        batch_size=[batch_size],
+    )
+
+
+def make_mode(mode: str, width: int) -> Callable[[TensorDictBase], TensorDictBase]:
+    """One update of the default agent at ``2 x width``, run as ``mode``, with its target
+    update (``SoftUpdate.step``)."""
+    torch.manual_seed(0)
+    cfg = SACConfig(
+        hidden_sizes=[width, width],
+        lr=1e-3,
+        tau=0.05,
+        alpha_init=0.005,
+        fused_adam=mode != "eager",
+        compile=mode == "compiled",
+    )
+    actor = make_actor(OBSERVATION_SIZE, Bounded(-1.0, 1.0, shape=(ACTION_SIZE,)), cfg.hidden_sizes)
+    qvalue = make_qvalue(OBSERVATION_SIZE, ACTION_SIZE, cfg.hidden_sizes)
+    loss, target_updater = make_loss(actor, qvalue, cfg)
+    update = make_update(loss, make_optimizers(loss, cfg.lr, fused=cfg.fused_adam), cfg)
+
+    def step(batch: TensorDictBase) -> TensorDictBase:
+        autocast = (
+            torch.autocast("cpu", dtype=torch.bfloat16)
+            if mode == "bf16"
+            else contextlib.nullcontext()
+        )
+        with autocast:
+            out = update(batch)
+        target_updater.step()
+        return out
+
+    return step
+
+
+def update_flops(width: int, batch_size: int) -> int:
+    """FLOPs of the matrix products of one eager update at ``2 x width``, batch ``B``."""
+    update = make_mode("eager", width)
+    batch = replay_batch(batch_size, torch.Generator().manual_seed(1))
+    with torch.profiler.profile(with_flops=True) as profile:
+        update(batch)
+    return sum(event.flops for event in profile.key_averages() if event.flops)
+
+
+def matmul_rate(width: int, batch_size: int, repeats: int) -> float:
+    """FLOP/s of ``torch.mm`` of ``[B, w] @ [w, w]``, the median of ``repeats`` timings."""
+    a, b = torch.randn(batch_size, width), torch.randn(width, width)
+    calls = max(1, 2**24 // (batch_size * width * width))  # about 30 MFLOP per timing
+    timings = []
+    for _ in range(repeats + 1):
+        start = time.perf_counter()
+        for _ in range(calls):
+            torch.mm(a, b)
+        timings.append(time.perf_counter() - start)
+    return 2 * batch_size * width * width * calls / statistics.median(timings[1:])
+
+
+def measure(
+    width: int, batch_size: int, threads: int, modes: list[str], rounds: int, updates: int
+) -> list[Record]:
+    """Interleaved rounds of every mode at one width, batch size and thread count."""
+    torch.set_num_threads(threads)
+    tag = f"2x{width}/batch={batch_size}/threads={threads}"
+    generator = torch.Generator().manual_seed(0)
+    batches = [replay_batch(batch_size, generator) for _ in range(4)]
+    steps, records = {}, []
+    for mode in modes:
+        step = make_mode(mode, width)
+        start = time.perf_counter()
+        step(batches[0].clone())  # the first call compiles
+        if mode == "compiled":
+            records.append(Record(f"sac/compile_s/{tag}", time.perf_counter() - start, "s"))
+        for batch in batches:  # warm up
+            step(batch.clone())
+        steps[mode] = step
+    seconds: dict[str, list[float]] = {mode: [] for mode in modes}
+    for _ in range(rounds):
+        for mode, step in steps.items():
+            fresh = [batch.clone() for batch in batches]  # the loss writes into its batch
+            start = time.perf_counter()
+            for i in range(updates):
+                step(fresh[i % len(fresh)])
+            seconds[mode].append((time.perf_counter() - start) / updates)
+    ceiling = matmul_rate(width, batch_size, rounds) / update_flops(width, batch_size)
+    for mode in modes:
+        rate = 1.0 / statistics.median(seconds[mode])
+        records.append(Record(f"sac/{mode}/{tag}", rate, "updates/s", ceiling))
+    return records
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m migration.bench sac", description=__doc__)
+    parser.add_argument("--json", help="write the records to this file")
+    parser.add_argument("--quick", action="store_true", help="tiny networks, a few updates")
+    parser.add_argument("--widths", default="64,256", help="hidden layer widths (2 layers)")
+    parser.add_argument("--batches", default="256,1024", help="replay batch sizes")
+    parser.add_argument("--threads", default="1,2", help="torch intra-op thread counts")
+    parser.add_argument("--modes", default=",".join(MODES), help=f"some of {MODES}")
+    parser.add_argument("--rounds", type=int, default=7, help="interleaved rounds per figure")
+    parser.add_argument("--updates", type=int, default=20, help="updates per mode and round")
+    args = parser.parse_args(argv)
+    if args.quick:
+        args.widths, args.batches, args.threads = "16", "32", "1"
+        args.modes, args.rounds, args.updates = "eager,fused", 3, 4
+    modes = args.modes.split(",")
+    unknown = sorted(set(modes) - set(MODES))
+    if unknown:
+        parser.error(f"unknown modes {unknown}; choose from {MODES}")
+    records = []
+    for threads in map(int, args.threads.split(",")):
+        for width in map(int, args.widths.split(",")):
+            for batch_size in map(int, args.batches.split(",")):
+                records += measure(width, batch_size, threads, modes, args.rounds, args.updates)
+                for record in records[-len(modes) :]:
+                    print(record, flush=True)
+    print()
+    report(records, args.json)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,30 @@
+"""Every benchmark suite runs end to end in its quick form and writes a list of records."""
+
+import json
+import math
+
+from tests.conftest import run_module
+
+SUITES = ("env", "lbm", "sac", "train")
+RECORD_KEYS = {"name", "value", "unit", "limit", "ratio"}
+
+
+def test_every_suite_writes_a_list_of_records_in_its_quick_form(tmp_path):
+    for suite in SUITES:
+        path = tmp_path / f"{suite}.json"
+        result = run_module("migration.bench", suite, "--quick", "--json", str(path))
+        assert result.returncode == 0, f"{suite}: {result.stderr[-3000:]}"
+        records = json.loads(path.read_text())
+        assert isinstance(records, list) and records, suite
+        for record in records:
+            assert set(record) == RECORD_KEYS, (suite, record)
+            assert isinstance(record["name"], str) and isinstance(record["unit"], str)
+            for key in ("value", "limit", "ratio"):
+                value = record[key]
+                assert value is None or (isinstance(value, (int, float)) and math.isfinite(value))
+            if record["limit"] and record["value"] is not None:
+                assert record["ratio"] == record["value"] / record["limit"]
+        names = [record["name"] for record in records]
+        assert len(names) == len(set(names)), f"{suite}: names repeat"
+    env_names = {record["name"] for record in json.loads((tmp_path / "env.json").read_text())}
+    assert {"env/raw_kernel/N=64", "env/rollout/N=64", "env/collector/N=64"} <= env_names
