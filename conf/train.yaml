@@ -3,6 +3,7 @@ defaults:
   - train_schema
   - flow: double_gyre
   - agent: sac
+  - override hydra/job_logging: none  # no empty train.log: progress goes to the terminal
   - _self_
 
 seed: 0

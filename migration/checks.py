@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import fields, is_dataclass
 from typing import Any
 
 
@@ -13,3 +15,15 @@ def require(ok: bool, key: str, value: Any, allowed: str) -> None:
     """Raise :class:`ConfigError` ``"<key>=<value> is not allowed: <allowed>"`` unless ``ok``."""
     if not ok:
         raise ConfigError(f"{key}={value!r} is not allowed: {allowed}")
+
+
+def require_finite(node: Any, prefix: str = "") -> None:
+    """Refuse a NaN or infinite float anywhere in a (nested) dataclass config."""
+    for f in fields(node):
+        value, key = getattr(node, f.name), f"{prefix}{f.name}"
+        if is_dataclass(value):
+            require_finite(value, f"{key}.")
+        values = value if isinstance(value, list | tuple) else [value]
+        for v in values:
+            if isinstance(v, float):
+                require(math.isfinite(v), key, value, "a finite number")

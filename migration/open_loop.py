@@ -21,11 +21,11 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from migration.atomic import save_torch_atomic, write_json_atomic, write_text_atomic
+from migration import build
+from migration.atomic import save_torch_atomic, write_text_atomic
 from migration.envs import MigrationEnv
-from migration.evaluate import evaluate_policy, flow_description, make_eval_env, rollout_smart
-from migration.plots import write_double_gyre_figures
-from migration.runs import load_run
+from migration.evaluate import evaluate_policy, rollout_smart, write_evaluation
+from migration.run_folder import BEST, RunFolder
 from migration.schedule_search import OpenLoopPolicy, SearchSettings, cross_entropy_search
 
 
@@ -33,13 +33,15 @@ def open_loop_reference(
     run_dir: str | Path, settings: SearchSettings, from_scratch: bool = False, progress: bool = True
 ) -> dict[str, Any]:
     """Search the run's best open-loop schedule; write and return its metrics."""
-    run_dir = Path(run_dir)
-    cfg, flow, actor = load_run(run_dir)
+    run = RunFolder(run_dir)
+    cfg = run.load_config()
     torch.set_num_threads(cfg.train.threads)
-    eval_env = make_eval_env(cfg, flow)  # every agent released at the task's start
+    flow = build.make_flow(cfg.flow)
+    eval_env = build.make_eval_env(cfg, flow)  # every agent released at the task's start
     task = eval_env.task
     initial = None
     if not from_scratch:
+        actor = run.load_policy(cfg, eval_env, BEST)
         policy_episode = rollout_smart(eval_env, actor)[0]
         initial = policy_episode["propel_velocity"] / task.propel_max  # [K', 2] in [-1, 1]
     search_env = MigrationEnv(flow, task, settings.population, device=cfg.device, seed=cfg.seed)
@@ -52,19 +54,15 @@ def open_loop_reference(
     result = cross_entropy_search(search_env, settings, initial=initial, progress=report)
     bar.close()
 
-    metrics, smart, naive = evaluate_policy(
-        eval_env, OpenLoopPolicy(result.schedule, task.dt), flow_description(cfg)
-    )
-    out = run_dir / "open_loop"
-    write_json_atomic(out / "metrics.json", metrics)
+    evaluation = evaluate_policy(eval_env, OpenLoopPolicy(result.schedule, task.dt))
+    out = run.open_loop_dir()
+    metrics = write_evaluation(run, cfg, evaluation, out, checkpoint=None)
     save_torch_atomic(out / "schedule.pt", {"schedule": result.schedule, "dt": task.dt})
     table = io.StringIO()
     writer = csv.DictWriter(table, fieldnames=list(result.history[0]))
     writer.writeheader()
     writer.writerows(result.history)
     write_text_atomic(out / "search.csv", table.getvalue())
-    if cfg.eval.figures:
-        write_double_gyre_figures(out, flow, smart[0], naive[0], None, cfg)
     return metrics
 
 
@@ -92,12 +90,14 @@ def main(argv: list[str] | None = None) -> None:
     except (FileNotFoundError, ValueError, RuntimeError) as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(1) from None
-    policy_metrics = Path(args.run_dir) / "eval" / "metrics.json"
+    run = RunFolder(args.run_dir)
+    final = run.final_checkpoint(run.load_config())
+    policy_metrics = run.metrics_json(run.eval_dir(final, final))
     policy = json.loads(policy_metrics.read_text()) if policy_metrics.is_file() else {}
     print(f"{'':>28s} {'open loop':>12s} {'policy':>12s}")
     for key in ("success_rate", "arrival_time", "return", "energy_ratio", "angle_correlation"):
         print(f"{key:>28s} {_fmt(metrics.get(key)):>12s} {_fmt(policy.get(key)):>12s}")
-    print(f"written to {Path(args.run_dir) / 'open_loop'}")
+    print(f"written to {run.open_loop_dir()}")
 
 
 def _fmt(value: Any) -> str:

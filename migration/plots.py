@@ -1,8 +1,8 @@
-"""The paper's double-gyre figures, drawn from trajectories and the training log."""
+"""Figures of trajectories, energies and training curves; each flow's case composes its own."""
 
 from __future__ import annotations
 
-import csv
+import math
 from pathlib import Path
 from typing import Any
 
@@ -20,21 +20,36 @@ from migration.flows.base import Flow  # noqa: E402
 Trajectory = dict[str, Any]  # as returned by migration.evaluate.rollout_smart / naive_trajectory
 
 
-def flow_grid(flow: Flow, t: float, nx: int = 32) -> tuple[np.ndarray, ...]:
-    """Flow velocity on a regular grid at time t: X, Y, U, V, each ``[ny, nx]``."""
+def _grid_points(flow: Flow, nx: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """X, Y ``[ny, nx]`` of a regular grid over the domain and the points ``[ny nx, 2]``."""
     ny = max(2, round(nx * flow.height / flow.length))
     xs = torch.linspace(0, flow.length, nx)
     ys = torch.linspace(0, flow.height, ny)
     Y, X = torch.meshgrid(ys, xs, indexing="ij")
-    pos = torch.stack([X.flatten(), Y.flatten()], -1)
+    return X, Y, torch.stack([X.flatten(), Y.flatten()], -1)
+
+
+def flow_grid(flow: Flow, t: float, nx: int = 32) -> tuple[np.ndarray, ...]:
+    """Flow velocity on a regular grid at flow time t: X, Y, U, V, each ``[ny, nx]``."""
+    X, Y, pos = _grid_points(flow, nx)
     with torch.no_grad():
-        u = flow.velocity(pos, torch.full((pos.shape[0],), float(t))).reshape(ny, nx, 2)
+        u = flow.velocity(pos, torch.full((pos.shape[0],), float(t))).reshape(*X.shape, 2)
     return X.numpy(), Y.numpy(), u[..., 0].numpy(), u[..., 1].numpy()
 
 
-def _frame(ax, flow: Flow, start, goal) -> None:
-    ax.plot(*start, "s", color="tab:blue", ms=9, zorder=5, label="start")
-    ax.plot(*goal, "*", color="tab:red", ms=14, zorder=5, label="goal")
+def temperature_grid(flow: Flow, t: float, nx: int = 128) -> tuple[np.ndarray, ...]:
+    """Fluid temperature on a regular grid at flow time t: X, Y, T, each ``[ny, nx]``."""
+    X, Y, pos = _grid_points(flow, nx)
+    with torch.no_grad():
+        temp = flow.temperature(pos, torch.full((pos.shape[0],), float(t))).reshape(X.shape)
+    return X.numpy(), Y.numpy(), temp.numpy()
+
+
+def _frame(ax, flow: Flow, start, goal, legend: bool = False) -> None:
+    ax.plot(*start, "s", color="tab:blue", ms=9, zorder=5, label="start", linestyle="none")
+    ax.plot(*goal, "*", color="tab:red", ms=14, zorder=5, label="goal", linestyle="none")
+    if legend:
+        ax.legend(loc="lower right", fontsize=8, framealpha=0.8)
     ax.set_xlim(0, flow.length)
     ax.set_ylim(0, flow.height)
     ax.set_aspect("equal")
@@ -43,9 +58,20 @@ def _frame(ax, flow: Flow, start, goal) -> None:
 
 
 def _quiver(ax, flow: Flow, t: float, vmax: float):
+    """Velocity vectors coloured by speed; returns the mappable of the colour bar."""
     X, Y, U, V = flow_grid(flow, t, nx=28)
     speed = np.hypot(U, V)
-    return ax.quiver(X, Y, U, V, speed, cmap="viridis", clim=(0, vmax), scale=6, width=0.004)
+    scale = 6 * vmax / (math.pi * 0.1 * math.hypot(1, 1.5))  # the double gyre's length at A=0.1
+    return ax.quiver(X, Y, U, V, speed, cmap="viridis", clim=(0, vmax), scale=scale, width=0.004)
+
+
+def _temperature_and_vectors(ax, flow: Flow, t: float, vmax: float):
+    """Temperature contours with black velocity vectors; returns the contours' mappable."""
+    X, Y, T = temperature_grid(flow, t)
+    contours = ax.contourf(X, Y, T, levels=np.linspace(-0.5, 0.5, 21), cmap="coolwarm")
+    X, Y, U, V = flow_grid(flow, t, nx=36)
+    ax.quiver(X, Y, U, V, color="k", scale=12 * vmax, width=0.003, alpha=0.7)
+    return contours
 
 
 def snapshot_times(arrival: float) -> list[float]:
@@ -57,24 +83,38 @@ def _index_at(traj: Trajectory, t: float) -> int:
     return int(np.searchsorted(traj["time"].numpy(), t - 1e-9).clip(0, len(traj["time"]) - 1))
 
 
-def figure_trajectory(flow: Flow, smart: Trajectory, start, goal, propulsion: bool = False):
+def figure_trajectory(
+    flow: Flow,
+    smart: Trajectory,
+    start,
+    goal,
+    propulsion: bool = False,
+    temperature: bool = False,
+    times: list[float] | None = None,
+):
     """Trajectory over the flow field at four times (Fig-DG_trajectory); with ``propulsion``,
-    the propulsion vector at the agent as a black arrow (Fig-DG_trajectory_with_prop_velocity)."""
+    the propulsion vector at the agent as a black arrow (Fig-DG_trajectory_with_prop_velocity);
+    with ``temperature``, over temperature contours and velocity vectors (Fig-RB_trajectory).
+
+    ``times`` are the agent's own times (default: :func:`snapshot_times`); the flow is drawn at
+    the flow time ``release_time + t`` of the trajectory.
+    """
     fig, axes = plt.subplots(2, 2, figsize=(11, 6), constrained_layout=True)
     pos = smart["position"].numpy()
-    times = snapshot_times(float(smart["time"][-1]))
+    times = times or snapshot_times(float(smart["time"][-1]))
     vmax = flow.max_speed
+    background = _temperature_and_vectors if temperature else _quiver
     for ax, t, label in zip(axes.flat, times, "abcd", strict=True):
         k = _index_at(smart, t)
-        q = _quiver(ax, flow, t, vmax)
-        ax.plot(pos[: k + 1, 0], pos[: k + 1, 1], "k:", lw=2)
-        ax.plot(*pos[k], "o", color="k", ms=5)
+        q = background(ax, flow, smart.get("release_time", 0.0) + t, vmax)
+        ax.plot(pos[: k + 1, 0], pos[: k + 1, 1], "k:", lw=2, label="trajectory")
+        ax.plot(*pos[k], "o", color="k", ms=5, label="agent", linestyle="none")
         if propulsion and k < len(smart["propel_velocity"]):
             p = smart["propel_velocity"][k].numpy()
             ax.quiver(*pos[k], *p, color="k", scale=1.2, width=0.008, zorder=6)
-        _frame(ax, flow, start, goal)
+        _frame(ax, flow, start, goal, legend=label == "a")
         ax.set_title(f"({label}) t = {t:.1f}")
-    fig.colorbar(q, ax=axes, label="|u_fluid|", shrink=0.8)
+    fig.colorbar(q, ax=axes, label="T" if temperature else "|u_fluid|", shrink=0.8)
     return fig
 
 
@@ -97,7 +137,7 @@ def figure_trajectory_compare(flow: Flow, smart: Trajectory, naive: Trajectory, 
     norm = plt.Normalize(0, float(max(speeds)))
     for ax, traj, title in zip(axes, (naive, smart), ("(a) naive", "(b) smart"), strict=True):
         lines = _speed_line(ax, traj, norm)
-        _frame(ax, flow, start, goal)
+        _frame(ax, flow, start, goal, legend=title.startswith("(a)"))
         ax.set_title(title)
     fig.colorbar(lines, ax=axes, label="|u_agent|")
     return fig
@@ -116,16 +156,6 @@ def figure_energy_compare(smart: Trajectory, naive: Trajectory):
     return fig
 
 
-def read_episodes(path: Path) -> dict[str, np.ndarray]:
-    with open(path, newline="") as file:
-        rows = list(csv.DictReader(file))
-    return {
-        "frame": np.array([int(r["frame"]) for r in rows]),
-        "return": np.array([float(r["return"]) for r in rows]),
-        "released_at_start": np.array([r["released_at_start"] == "1" for r in rows], dtype=bool),
-    }
-
-
 def moving_average(values: np.ndarray, window: int = 100) -> np.ndarray:
     """Mean of the last ``window`` values (fewer at the beginning)."""
     cumsum = np.concatenate([[0.0], np.cumsum(values)])
@@ -134,13 +164,28 @@ def moving_average(values: np.ndarray, window: int = 100) -> np.ndarray:
     return (cumsum[idx] - cumsum[lo]) / (idx - lo)
 
 
-def figure_training(episodes: dict[str, np.ndarray], window: int = 100):
+def figure_training(
+    episodes: dict[str, np.ndarray],
+    window: int = 100,
+    insets: dict[str, Trajectory] | None = None,
+    flow: Flow | None = None,
+):
     """Episode returns against env frames with the moving average (Fig-DG-training).
 
     Episodes released at the task's start are blue; those from random release points (the
-    exploring starts of training) are light grey.
+    exploring starts of training) are light grey. ``insets`` (title -> trajectory, with
+    ``flow`` for the domain) are drawn as small panels above the curve (Fig-RB-training).
     """
     fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    for i, (title, traj) in enumerate((insets or {}).items()):
+        inset = ax.inset_axes([0.02 + 0.33 * i, 0.62, 0.3, 0.36])
+        pos = traj["position"].numpy()
+        inset.plot(pos[:, 0], pos[:, 1], "k-", lw=1)
+        inset.set_xlim(0, flow.length)
+        inset.set_ylim(0, flow.height)
+        inset.set_xticks([])
+        inset.set_yticks([])
+        inset.set_title(title, fontsize=7)
     at_start = episodes["released_at_start"]
     frame, ret = episodes["frame"], episodes["return"]
     ax.plot(frame[~at_start], ret[~at_start], ".", color="0.8", ms=2, label="random release")
@@ -154,27 +199,10 @@ def figure_training(episodes: dict[str, np.ndarray], window: int = 100):
     return fig
 
 
-def write_double_gyre_figures(
-    out: Path, flow: Flow, smart: Trajectory, naive: Trajectory, episodes_csv: Path | None, cfg
-) -> list[Path]:
-    """The paper's double-gyre figures into ``out``; returns their paths.
-
-    The training curve needs ``episodes_csv`` (a run's ``episodes.csv``); without it, or
-    before the file exists, the other four are drawn.
-    """
-    start, goal = tuple(cfg.env.start), tuple(cfg.env.goal)
-    figures = {
-        "Fig-DG_trajectory.png": figure_trajectory(flow, smart, start, goal),
-        "Fig-DG-trajectory-compare.png": figure_trajectory_compare(flow, smart, naive, start, goal),
-        "Fig-DG-energy-compare.png": figure_energy_compare(smart, naive),
-        "Fig-DG_trajectory_with_prop_velocity.png": figure_trajectory(
-            flow, smart, start, goal, propulsion=True
-        ),
-    }
-    if episodes_csv is not None and Path(episodes_csv).is_file():
-        figures["Fig-DG-training.png"] = figure_training(read_episodes(episodes_csv))
+def save_figures(out: Path, figures: dict[str, Any], dpi: int = 120) -> list[Path]:
+    """Save each figure as ``out/<name>.png`` (atomically), close it; return the paths."""
     paths = []
     for name, fig in figures.items():
-        paths.append(savefig_atomic(Path(out) / name, fig, dpi=120))
+        paths.append(savefig_atomic(Path(out) / f"{name}.png", fig, dpi=dpi))
         plt.close(fig)
     return paths

@@ -45,12 +45,12 @@ from typing import Any
 import hydra
 import torch
 from filelock import FileLock, Timeout
-from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 from torch import Tensor
 from tqdm import tqdm
 
 from migration.atomic import write_json_atomic
+from migration.cases import register_flows
 from migration.checks import ConfigError
 from migration.flows.lbm import RayleighBenardSolver, SimulationDiverged
 from migration.flows.recording import (
@@ -535,9 +535,7 @@ def interpolation_error(
 
 
 # --------------------------------------------------------------------------------- app
-ConfigStore.instance().store(
-    group="flow", name="rayleigh_benard_schema", node=RecordedRayleighBenardConfig
-)
+register_flows()  # flow=rayleigh_benard, the recorded flow's schema (migration.cases)
 
 
 def summary_line(path: Path) -> str:

@@ -1,25 +1,29 @@
-"""Typed config schemas (Hydra ConfigStore) and the range checks run before any work starts.
+"""Typed config schemas (Hydra ConfigStore) and the checks run before any work starts.
 
-OmegaConf rejects a value of the wrong type when Hydra composes the config; :func:`validate`
-then checks every range and raises :class:`ConfigError` with a one-line message naming the field,
-the value and what is allowed.
+OmegaConf rejects a value of the wrong type when Hydra composes the config; :func:`typed_config`
+refuses a key that no schema has; :func:`validate` then checks every range (and that every
+number is finite) and raises :class:`ConfigError` with a one-line message naming the field, the
+value and what is allowed. Each flow's schema lives beside the flow and is registered through its
+case (:mod:`migration.cases`); the agent's beside the agent (:mod:`migration.agents.sac`).
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import torch
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING, OmegaConf
+from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf.errors import ConfigKeyError
 
 from migration.agents.sac import SACConfig
-from migration.checks import require
+from migration.cases import cases, register_flows
+from migration.checks import ConfigError, require, require_finite
 from migration.envs import TaskParams
-from migration.flows.double_gyre import DoubleGyreConfig
-from migration.flows.recording import RecordedRayleighBenardConfig
 
 
 # --------------------------------------------------------------------------------- task
@@ -76,6 +80,12 @@ class EnvConfig(TaskParams):
             self.random_start_time,
             "0 <= fraction of t_max < 1",
         )
+        require(
+            self.release_time_span >= 0,
+            f"{prefix}.release_time_span",
+            self.release_time_span,
+            ">= 0 (flow time units)",
+        )
 
 
 # --------------------------------------------------------------------------------- run
@@ -117,11 +127,23 @@ class SolvedConfig:
     max_energy_ratio: float = 0.2  # paper: under one fifth of the naive agent's energy
     min_angle_correlation: float = 0.5  # paper: 0.60
     max_arrival_time: float = 13.0  # an early arrival, not a slow drift (paper: about 10)
+    min_success_rate: float = 1.0  # share of the evaluation's releases that must arrive
+    # The energy ratio compared is the median over the releases that arrived.
+
+    def check(self, prefix: str = "solved") -> None:
+        require(
+            0 <= self.min_success_rate <= 1,
+            f"{prefix}.min_success_rate",
+            self.min_success_rate,
+            "0 <= share <= 1",
+        )
 
 
 @dataclass
 class EvalConfig:
-    episodes: int = 1  # deterministic rollouts from env.start (the double gyre is deterministic)
+    # deterministic rollouts from env.start (the double gyre is deterministic: one is enough); in
+    # a recorded flow each is released at its own time of the recording, held out from training
+    episodes: int = 1
     figures: bool = True
 
     def check(self, prefix: str = "eval") -> None:
@@ -142,8 +164,14 @@ class TrainConfig:
     debug: bool = False  # show tracebacks of config errors
 
 
-FLOWS: dict[str, type] = {"double_gyre": DoubleGyreConfig}
-AGENTS: dict[str, type] = {"sac": SACConfig}
+# Agent presets by name (conf/agent/<name>.yaml); each stores its own name in the run's config.
+AGENTS: dict[str, type] = {"sac": SACConfig, "sac_paper": SACConfig}
+MAX_SEED = 2**63 - 1  # torch.manual_seed takes a 64-bit integer
+
+
+def flow_schemas() -> dict[str, type]:
+    """The config schema of each trainable flow, by name (:mod:`migration.cases`)."""
+    return {name: case.schema for name, case in cases().items()}
 
 
 def run_dir(resume: str | None, fresh: str) -> str:
@@ -155,7 +183,10 @@ def run_dir(resume: str | None, fresh: str) -> str:
 
 
 def register() -> None:
-    """Put the schemas into Hydra's ConfigStore (the yaml files in conf/ extend them)."""
+    """Put the schemas into Hydra's ConfigStore (the yaml files in conf/ extend them).
+
+    Each trainable flow is the option ``flow=<name>`` (:func:`migration.cases.register_flows`).
+    """
     # conf/train.yaml: a resumed run writes into its own folder, its Hydra files aside.
     OmegaConf.register_new_resolver("run_dir", run_dir, replace=True)
     OmegaConf.register_new_resolver(
@@ -163,31 +194,77 @@ def register() -> None:
     )
     store = ConfigStore.instance()
     store.store(name="train_schema", node=TrainConfig)
-    store.store(group="flow", name="double_gyre_schema", node=DoubleGyreConfig)
     store.store(group="agent", name="sac_schema", node=SACConfig)
-    # known to the flow group so that flow=rayleigh_benard composes and is refused by name
-    store.store(group="flow", name="rayleigh_benard_schema", node=RecordedRayleighBenardConfig)
+    register_flows()
 
 
-def flow_domain(flow_cfg: Any) -> tuple[float, float]:
-    from migration.flows import make_flow
+def typed_config(raw: DictConfig) -> TrainConfig:
+    """The :class:`TrainConfig` of a composed or stored config; a key no schema has is refused."""
+    raw = OmegaConf.create(OmegaConf.to_container(raw, resolve=True))  # plain: no schema yet
+    flows = flow_schemas()
+    require(raw.flow.name in flows, "flow", raw.flow.name, f"one of {sorted(flows)}")
+    require(raw.agent.name in AGENTS, "agent", raw.agent.name, f"one of {sorted(AGENTS)}")
+    base = TrainConfig(flow=flows[raw.flow.name](), agent=AGENTS[raw.agent.name]())
+    try:
+        merged = OmegaConf.merge(OmegaConf.structured(base), raw)
+    except ConfigKeyError as error:
+        key = error.full_key or getattr(error, "key", "?")
+        raise ConfigError(f"{key} is not allowed: not a field of the training config") from None
+    return OmegaConf.to_object(merged)
 
-    flow = make_flow(flow_cfg)
-    return flow.length, flow.height
 
-
-def validate(cfg: Any) -> None:
-    """Check every range of a composed train config; raise :class:`ConfigError` on the first."""
-    require(cfg.flow.name in FLOWS, "flow", cfg.flow.name, f"one of {sorted(FLOWS)}")
+def validate(cfg: TrainConfig) -> None:
+    """Check every range of a train config; raise :class:`ConfigError` on the first."""
+    require_finite(cfg)
+    flows = flow_schemas()
+    require(cfg.flow.name in flows, "flow", cfg.flow.name, f"one of {sorted(flows)}")
     require(cfg.agent.name in AGENTS, "agent", cfg.agent.name, f"one of {sorted(AGENTS)}")
     cfg.flow.check()
     cfg.agent.check()
-    cfg.env.check(flow_domain(cfg.flow))
+    cfg.env.check(cfg.flow.domain)
+    require(
+        not cfg.env.observe_temperature or cfg.flow.has_temperature,
+        "env.observe_temperature",
+        True,
+        f"false: the {cfg.flow.name} flow has no temperature field",
+    )
+    span = getattr(cfg.flow, "time_span", None)  # the readable time of a recorded flow
+    if span is not None:
+        latest = span - cfg.env.t_max
+        require(
+            cfg.env.release_time_span <= latest,
+            "env.release_time_span",
+            cfg.env.release_time_span,
+            f"<= {latest:.6g}: the flow's {span:.6g} time units less env.t_max",
+        )
     cfg.train.check()
     cfg.eval.check()
+    cfg.solved.check()
+    require(0 <= cfg.seed <= MAX_SEED, "seed", cfg.seed, "0 <= seed <= 2**63 - 1")
     require(
         cfg.device == "cpu" or cfg.device.startswith("cuda"),
         "device",
         cfg.device,
         "'cpu' or 'cuda[:N]'",
     )
+    if cfg.device.startswith("cuda"):
+        require(torch.cuda.is_available(), "device", cfg.device, "'cpu': this torch has no CUDA")
+    need, have = replay_buffer_bytes(cfg), physical_memory_bytes()
+    require(
+        need <= 0.8 * have,
+        "agent.buffer_size",
+        cfg.agent.buffer_size,
+        f"a buffer that fits in memory: {need / 2**30:.3g} GiB asked, {have / 2**30:.3g} GiB here",
+    )
+
+
+def replay_buffer_bytes(cfg: TrainConfig) -> int:
+    """Bytes of a full replay buffer: per transition two observations, the action and the
+    reward (float32) and three flags (bool)."""
+    env = cfg.env
+    observation = 5 + 2 * env.observe_goal + 2 * env.observe_phase + env.observe_temperature
+    return cfg.agent.buffer_size * ((2 * observation + 2 + 1) * 4 + 3)
+
+
+def physical_memory_bytes() -> int:
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")

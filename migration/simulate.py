@@ -20,12 +20,12 @@ import sys
 from pathlib import Path
 
 import hydra
-from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from migration.atomic import save_torch_atomic, savefig_atomic, write_json_atomic, write_text_atomic
+from migration.cases import register_flows
 from migration.flows.lbm import (
     ConfigError,
     RayleighBenardConfig,
@@ -33,7 +33,6 @@ from migration.flows.lbm import (
     SimulationDiverged,
 )
 from migration.flows.lbm.observables import snapshot_figure
-from migration.flows.recording import RecordedRayleighBenardConfig
 
 AVERAGED = (
     "nusselt_hot",
@@ -46,9 +45,7 @@ AVERAGED = (
     "temperature_mean",
 )
 
-ConfigStore.instance().store(
-    group="flow", name="rayleigh_benard_schema", node=RecordedRayleighBenardConfig
-)
+register_flows()  # flow=rayleigh_benard, the recorded flow's schema (migration.cases)
 
 
 def run(cfg: RayleighBenardConfig, out_dir: Path) -> dict:

@@ -145,17 +145,7 @@ def test_every_observation_column_is_the_hand_computed_value(options):
 
 @pytest.mark.parametrize(
     "options",
-    [
-        "temperature",
-        pytest.param(
-            "phase",
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="source bug: the phase is taken of the agent's clock t, not of the flow's "
-                "time flow_time_offset + t at which the agent reads the velocity",
-            ),
-        ),
-    ],
+    ["temperature", "phase"],
 )
 def test_a_release_at_a_flow_time_offset_observes_the_flow_at_that_time(options):
     assert_columns(*observe_at_hand_picked_states(options, OFFSETS), OFFSET_COLUMNS)

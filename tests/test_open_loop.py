@@ -30,9 +30,8 @@ def test_search_in_still_water_finds_the_straight_dash_and_scores_it_as_evaluati
     env = make_env(n=settings.population, **STILL_WATER)
     result = cross_entropy_search(env, settings)
     # the fastest arrival: 0.45 to cover at 0.1 per time unit, t = 4.5, return ~ 5.5 + 45 * 0.02
-    metrics, smart, _ = evaluate_policy(
-        make_env(n=1, **STILL_WATER), OpenLoopPolicy(result.schedule, 0.1), {}
-    )
+    evaluation = evaluate_policy(make_env(n=1, **STILL_WATER), OpenLoopPolicy(result.schedule, 0.1))
+    metrics = evaluation.metrics
     assert metrics["success_rate"] == 1.0
     assert metrics["arrival_time"] <= 5.5
     assert metrics["return"] == pytest.approx(result.score, abs=1e-4)

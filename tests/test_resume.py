@@ -176,6 +176,8 @@ def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp
 
     from migration import schema
     from migration import train as training
+    from migration.agents.sac import SACConfig
+    from migration.flows.double_gyre import DoubleGyreConfig
 
     real_update, calls = training.sac_update, {"n": 0}
 
@@ -191,9 +193,7 @@ def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp
         "train.checkpoint_every_frames=1024"
     ]
     cfg = OmegaConf.merge(
-        OmegaConf.structured(
-            schema.TrainConfig(flow=schema.DoubleGyreConfig(), agent=schema.SACConfig())
-        ),
+        OmegaConf.structured(schema.TrainConfig(flow=DoubleGyreConfig(), agent=SACConfig())),
         OmegaConf.from_dotlist(overrides),
     )
     cfg = OmegaConf.to_object(cfg)

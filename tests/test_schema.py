@@ -187,26 +187,11 @@ def test_the_first_refused_training_value_names_the_field(overrides, key):
     assert_refused(validate, configure(train_config, overrides), key)
 
 
-# Non-finite values that the solver's validate() lets through today (source bugs, reported):
-# each is a strict xfail, so the test turns red once the check exists and the mark can go.
-ACCEPTS_NON_FINITE = {
-    "flow.aspect_ratio=inf": "aspect_ratio > 0 admits inf (the lattice width overflows)",
-    "flow.duration=inf": "duration > 0 admits inf (the run never ends)",
-    "flow.sample_every=inf": "sample_every > 0 admits inf (no sample is ever taken)",
-    "flow.write_every=inf": "write_every > 0 admits inf",
-    "flow.perturbation=inf": "perturbation >= 0 admits inf (the initial field is not finite)",
-    "flow.noise=inf": "noise >= 0 admits inf (the initial field is not finite)",
-}
-
-
 def non_finite_cases(keys: list[str]) -> list[Any]:
     cases = []
     for key in keys:
         for value in (NAN, INF):
-            name = describe(key, value, {})
-            reason = ACCEPTS_NON_FINITE.get(name)
-            marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
-            cases.append(pytest.param(key, value, id=name, marks=marks))
+            cases.append(pytest.param(key, value, id=describe(key, value, {})))
     return cases
 
 

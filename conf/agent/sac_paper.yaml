@@ -2,7 +2,7 @@
 defaults:
   - sac_schema
 
-name: sac
+name: sac_paper
 hidden_sizes: [256, 256]
 lr: 3.0e-4
 gamma: 0.99

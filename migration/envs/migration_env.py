@@ -173,7 +173,7 @@ class MigrationEnv(EnvBase):
         if self.task.observe_goal:
             parts.append((self.goal - pos) / self.domain)
         if self.phase_period is not None:
-            phase = (2 * math.pi / self.phase_period) * t
+            phase = (2 * math.pi / self.phase_period) * flow_t  # of the flow read, not the clock
             parts.extend([torch.cos(phase), torch.sin(phase)])
         if self.task.observe_temperature:
             parts.append(2.0 * self.flow.temperature(pos, flow_t.squeeze(-1)).unsqueeze(-1))

@@ -20,6 +20,9 @@ class DoubleGyreConfig:
     eps: float = 0.25  # oscillation amplitude of the separatrix; paper sweeps 0.025 <= eps <= 2.5
     omega: float = 2 * math.pi / 10  # angular frequency; paper sweeps 0.2pi/10 <= omega <= 2pi
 
+    has_temperature = False  # class attributes, not config fields
+    domain = (2.0, 1.0)  # [0, length] x [0, height]
+
     def check(self, prefix: str = "flow") -> None:
         require(0 < self.A <= 10, f"{prefix}.A", self.A, "0 < A <= 10")
         require(0 <= self.eps <= 10, f"{prefix}.eps", self.eps, "0 <= eps <= 10")

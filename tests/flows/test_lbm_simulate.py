@@ -18,16 +18,18 @@ REQUIRED = (
 )
 
 
-def simulate(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
+TINY = ["flow.ra=1e4", "flow.resolution=16", "flow.aspect_ratio=1", "flow.mach=0.2"]
+
+
+def simulate(tmp_path: Path, *overrides: str, timeout: float = 300) -> subprocess.CompletedProcess:
     command = [sys.executable, "-m", "migration.simulate", f"hydra.run.dir={tmp_path}", *overrides]
-    return subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    return subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
 
 
 def test_simulate_writes_observables_and_snapshot(tmp_path):
-    tiny = ["flow.ra=1e4", "flow.resolution=16", "flow.aspect_ratio=1", "flow.mach=0.2"]
     run = simulate(
         tmp_path,
-        *tiny,
+        *TINY,
         "flow.duration=2",
         "flow.average_from=1",
         "flow.compile=false",
@@ -44,7 +46,10 @@ def test_simulate_writes_observables_and_snapshot(tmp_path):
 
 
 def test_simulate_refuses_a_bad_value_naming_the_field(tmp_path):
-    run = simulate(tmp_path, "flow.ra=-1")
+    # a tiny case, so that a missing check fails in seconds instead of running Ra = 1e8
+    run = simulate(
+        tmp_path, *TINY, "flow.compile=false", "flow.duration=1", "flow.ra=-1", timeout=60
+    )
     assert run.returncode != 0
     assert "flow.ra=-1" in run.stderr
     assert "Traceback" not in run.stderr

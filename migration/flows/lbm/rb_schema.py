@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from migration.checks import ConfigError, require
+from migration.checks import ConfigError, require, require_finite
 
 __all__ = ["ConfigError", "RayleighBenardConfig", "validate"]
 
@@ -65,7 +65,8 @@ def boundary_layer_nodes(ra: float, resolution: int) -> float:
 
 
 def validate(cfg: RayleighBenardConfig) -> None:
-    """Raise :class:`ConfigError` naming the first field out of range."""
+    """Raise :class:`ConfigError` naming the first field out of range (or not finite)."""
+    require_finite(cfg, "flow.")
     checks = [
         ("ra", cfg.ra > 0 and math.isfinite(cfg.ra), "a finite number > 0"),
         ("pr", cfg.pr > 0 and math.isfinite(cfg.pr), "a finite number > 0"),

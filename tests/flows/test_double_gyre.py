@@ -7,7 +7,13 @@ import torch
 
 from migration.flows import DoubleGyre
 
-DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+# The CPU is the reference; another device is compared with it only where torch has one.
+DEVICES = [
+    pytest.param(
+        "cuda",
+        marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no second device here"),
+    )
+]
 
 
 def formula(x, y, t, A, eps, omega):

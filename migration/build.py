@@ -1,0 +1,109 @@
+"""Everything a run builds from its config, each in one place: the flow, the task, the training
+and evaluation environments, the networks, the replay buffer and the collector."""
+
+from __future__ import annotations
+
+from dataclasses import fields
+from typing import Any
+
+import torch
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.postprocs import MultiStep
+
+from migration import schema
+from migration.agents.sac import SACConfig, make_actor, make_qvalue
+from migration.envs import MigrationEnv, TaskParams
+from migration.flows import Flow
+
+
+def make_flow(flow_cfg: Any) -> Flow:
+    """The flow a ``flow`` config node describes (its schema's ``build()``)."""
+    return flow_cfg.build()
+
+
+def task_params(env_cfg: schema.EnvConfig, **overrides: Any) -> TaskParams:
+    """The environment's task from the ``env`` config node (``num_agents`` aside)."""
+    values = {f.name: getattr(env_cfg, f.name) for f in fields(TaskParams)}
+    values.update(start=tuple(env_cfg.start), goal=tuple(env_cfg.goal), **overrides)
+    return TaskParams(**values)
+
+
+def make_env(cfg: schema.TrainConfig, flow: Flow) -> MigrationEnv:
+    """The training environment: ``env.num_agents`` agents with the exploring starts."""
+    return MigrationEnv(
+        flow, task_params(cfg.env), cfg.env.num_agents, device=cfg.device, seed=cfg.seed
+    )
+
+
+def make_eval_env(cfg: schema.TrainConfig, flow: Flow) -> MigrationEnv:
+    """One agent per evaluation episode, all released at the task's start, each at its own
+    release time of the flow (:func:`evaluation_release_times`)."""
+    task = task_params(cfg.env, random_start_fraction=0.0, release_time_span=0.0)
+    return MigrationEnv(
+        flow,
+        task,
+        num_agents=cfg.eval.episodes,
+        device=cfg.device,
+        seed=cfg.seed,
+        release_offsets=evaluation_release_times(cfg, flow),
+    )
+
+
+def evaluation_release_times(cfg: schema.TrainConfig, flow: Flow) -> torch.Tensor:
+    """Flow-time offsets ``[K]`` of the K = ``eval.episodes`` evaluation releases.
+
+    In a flow of finite duration (a recording) they are spread evenly over the part that
+    training does not release into, ``[env.release_time_span, duration - t_max]``, where the
+    recording is long enough for that, else over all of ``[0, duration - t_max]``; in other flows
+    every release is at flow time 0.
+    """
+    count = cfg.eval.episodes
+    duration = getattr(flow, "duration", None)
+    if duration is None:
+        return torch.zeros(count)
+    latest = duration - cfg.env.t_max
+    earliest = cfg.env.release_time_span if latest > cfg.env.release_time_span else 0.0
+    return torch.linspace(earliest, max(latest, 0.0), count)
+
+
+def make_networks(cfg: SACConfig, env: MigrationEnv, device: str) -> tuple[Any, Any]:
+    """The actor and the Q network, sized for ``env``'s observation and action."""
+    actor = make_actor(env.observation_size, env.action_spec_unbatched, cfg.hidden_sizes)
+    qvalue = make_qvalue(env.observation_size, env.action_spec.shape[-1], cfg.hidden_sizes)
+    return actor.to(device), qvalue.to(device)
+
+
+def make_replay_buffer(cfg: SACConfig, device: str) -> TensorDictReplayBuffer:
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.buffer_size, device=device), batch_size=cfg.batch_size
+    )
+
+
+def make_multistep(cfg: SACConfig) -> MultiStep | None:
+    """n-step targets: MultiStep rewrites "next" n steps ahead and sets steps_to_next_obs, which
+    SACLoss's TD(0) estimator reads as gamma ** steps_to_next_obs; None for plain SAC."""
+    return MultiStep(cfg.gamma, cfg.n_steps) if cfg.n_steps > 1 else None
+
+
+def make_collector(
+    cfg: schema.TrainConfig, env: MigrationEnv, actor: Any, frames_done: int
+) -> Collector:
+    """The collector of the frames still to train after ``frames_done``, in whole batches."""
+    batch_frames = cfg.env.num_agents * cfg.train.steps_per_batch
+    remaining = cfg.train.total_frames - frames_done
+    random_frames = max(cfg.train.init_random_frames - frames_done, 0)
+    return Collector(
+        env,
+        actor,
+        frames_per_batch=batch_frames,
+        total_frames=whole_batches(max(remaining, 1), batch_frames),
+        init_random_frames=whole_batches(random_frames, batch_frames),
+        device=cfg.device,
+        auto_register_policy_transforms=False,
+    )
+
+
+def whole_batches(frames: int, batch_frames: int) -> int:
+    """``frames`` rounded up to whole collector batches (the collector rounds so, too)."""
+    return -(-frames // batch_frames) * batch_frames

@@ -1,0 +1,47 @@
+"""The unsteady double gyre (paper Sec. III): schema, task and the paper's figures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from migration import plots
+from migration.cases import Case
+from migration.flows.double_gyre import DoubleGyreConfig
+
+
+def figures(out: Path, evaluation, episodes: dict | None) -> list[Path]:
+    """Fig-DG_trajectory, -trajectory-compare, -energy-compare, _trajectory_with_prop_velocity
+    and, given the training episodes (``run_folder.read_episodes``), Fig-DG-training."""
+    smart, naive = evaluation.smart[evaluation.best], evaluation.naive[evaluation.best]
+    flow, start, goal = evaluation.flow, evaluation.start, evaluation.goal
+    drawn = {
+        "Fig-DG_trajectory": plots.figure_trajectory(flow, smart, start, goal),
+        "Fig-DG-trajectory-compare": plots.figure_trajectory_compare(
+            flow, smart, naive, start, goal
+        ),
+        "Fig-DG-energy-compare": plots.figure_energy_compare(smart, naive),
+        "Fig-DG_trajectory_with_prop_velocity": plots.figure_trajectory(
+            flow, smart, start, goal, propulsion=True
+        ),
+    }
+    if episodes is not None:
+        drawn["Fig-DG-training"] = plots.figure_training(episodes)
+    return plots.save_figures(out, drawn)
+
+
+CASE = Case(
+    name="double_gyre",
+    schema=DoubleGyreConfig,
+    # The paper's task (Sec. III): from the top-right corner to (0.25, 0.8), |u_propel,i| <= 0.1;
+    # dt and t_max are not stated in the paper (README, Choices).
+    defaults={
+        "env": {
+            "start": [2.0, 1.0],
+            "goal": [0.25, 0.8],
+            "propel_max": 0.1,
+            "dt": 0.1,
+            "t_max": 20.0,
+        }
+    },
+    figures=figures,
+)

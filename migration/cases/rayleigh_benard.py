@@ -1,0 +1,60 @@
+"""Turbulent Rayleigh-Benard convection (paper Sec. IV): schema, task and the paper's figures.
+
+The flow is read from a recording of the lattice Boltzmann solver (Ra = 1e8, Pr = 0.71,
+Gamma = 2; :mod:`migration.flows.recording`), produced on first use. Units of what the agent
+sees: lengths in H; velocities, and with them ``env.propel_max``, in the unit that
+``flow.velocity_scale`` sets (see docs/rayleigh_benard.md, "Units of the task").
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from migration import plots
+from migration.cases import Case
+from migration.flows.recording import RecordedRayleighBenardConfig
+
+
+def figures(out: Path, evaluation, episodes: dict | None) -> list[Path]:
+    """Fig-RB_trajectory, -trajectory-compare, -energy-compare of the best release and, given
+    the training episodes, Fig-RB-training with insets of two failed releases and the best."""
+    best = evaluation.best
+    smart, naive = evaluation.smart[best], evaluation.naive[best]
+    flow, start, goal = evaluation.flow, evaluation.start, evaluation.goal
+    drawn = {
+        "Fig-RB_trajectory": plots.figure_trajectory(flow, smart, start, goal, temperature=True),
+        "Fig-RB_trajectory-compare": plots.figure_trajectory_compare(
+            flow, smart, naive, start, goal
+        ),
+        "Fig-RB-energy-compare": plots.figure_energy_compare(smart, naive),
+    }
+    if episodes is not None:
+        failures = [ep for ep in evaluation.smart if not ep["arrived"]][:2]
+        insets = {f"failure ({ep['outcome']})": ep for ep in failures}
+        insets[f"best (return {smart['return']:.1f})"] = smart
+        drawn["Fig-RB-training"] = plots.figure_training(episodes, insets=insets, flow=flow)
+    return plots.save_figures(out, drawn)
+
+
+CASE = Case(
+    name="rayleigh_benard",
+    schema=RecordedRayleighBenardConfig,
+    defaults={
+        # The paper's task (Sec. IV): from the top-right corner (2, 1) to (0.25, 0.8), each
+        # component of u_propel bounded by 0.02; dt and t_max in the flow's time unit.
+        "env": {
+            "start": [2.0, 1.0],
+            "goal": [0.25, 0.8],
+            "propel_max": 0.02,
+            "dt": 0.5,
+            "t_max": 150.0,
+            "time_bonus": 0.25,
+            "random_start_time": 0.0,
+            "release_time_span": 1000.0,
+        },
+        # releases at 32 held-out times of the recording; the paper keeps the best-return policy
+        "eval": {"episodes": 32},
+        "solved": {"min_success_rate": 0.5, "max_energy_ratio": 1 / 3, "max_arrival_time": 150.0},
+    },
+    figures=figures,
+)
