@@ -1,0 +1,263 @@
+"""The training run folder: the one module that knows its layout.
+
+A run folder (Hydra's output folder of ``python -m migration.train``) holds::
+
+    .hydra/config.yaml        the composed config (.hydra/resumed/ for each resumed start)
+    tensorboard/              TensorBoard event files (episode/*, train/*, eval/* scalars)
+    episodes.csv              one row per finished training episode
+    evaluations.csv           one row per periodic evaluation of the deterministic policy
+    checkpoints/last.pt       the training state (with buffer-<frames>/, the replay buffer)
+    checkpoints/best.pt       the policy of the best evaluation return (the paper's choice)
+    checkpoints/solved.pt     the first policy whose evaluation met the `solved` bar
+    eval/                     metrics.json and figures of the policy training ended on
+    eval-<checkpoint>/        the same for another checkpoint evaluated by hand
+
+Each log's writer and reader live side by side here, with the loading of a run's config and
+what a resumed run may override.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDictBase
+
+from migration import build, schema
+from migration.atomic import write_text_atomic
+from migration.checkpoint import load_checkpoint
+from migration.checks import require
+from migration.envs import ARRIVED, OUTCOME_NAMES
+
+BEST, LAST, SOLVED = "best.pt", "last.pt", "solved.pt"  # the checkpoints a run keeps
+CHECKPOINTS = (BEST, LAST, SOLVED)
+# Overrides a resumed run accepts; anything else would change what the checkpoint trained.
+RESUME_OVERRIDES = ("resume", "train.total_frames", "train.threads", "debug")
+
+
+class RunFolder:
+    """Paths of one training run folder (nothing is created until something is written)."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        self.config_yaml = self.root / ".hydra" / "config.yaml"
+        self.checkpoints = self.root / "checkpoints"
+        self.last = self.checkpoints / LAST  # the training state
+        self.episodes_csv = self.root / "episodes.csv"
+        self.evaluations_csv = self.root / "evaluations.csv"
+        self.tensorboard = self.root  # TorchRL's logger adds the "tensorboard/" folder itself
+
+    def checkpoint(self, name: str) -> Path:
+        """``checkpoints/<name>``, one of :data:`CHECKPOINTS`."""
+        require(name in CHECKPOINTS, "checkpoint", name, f"one of {list(CHECKPOINTS)}")
+        return self.checkpoints / name
+
+    def buffer_dir(self, frames: int) -> Path:
+        """The replay buffer saved with the checkpoint at ``frames``."""
+        return self.checkpoints / f"buffer-{frames}"
+
+    def buffer_dirs(self) -> list[Path]:
+        return [p for p in self.checkpoints.glob("buffer-*") if p.is_dir()]
+
+    def eval_dir(self, checkpoint: str, final: str) -> Path:
+        """``eval/`` for the policy training ended on (``final``), ``eval-<stem>/`` otherwise."""
+        return self.root / ("eval" if checkpoint == final else f"eval-{Path(checkpoint).stem}")
+
+    def open_loop_dir(self) -> Path:
+        return self.root / "open_loop"
+
+    @staticmethod
+    def metrics_json(evaluation_dir: Path) -> Path:
+        """The metrics file of an evaluation folder (``eval/``, ``eval-<name>/``, ...)."""
+        return evaluation_dir / "metrics.json"
+
+    def load_config(self) -> schema.TrainConfig:
+        """The typed config the run was trained with (``.hydra/config.yaml``)."""
+        if not self.config_yaml.is_file():
+            raise FileNotFoundError(
+                f"{self.root} is not a training run folder: no {self.config_yaml}"
+            )
+        return schema.typed_config(OmegaConf.load(self.config_yaml))
+
+    def remove_if_unused(self) -> None:
+        """Remove the folder if it holds nothing but Hydra's ``.hydra/`` (a refused start)."""
+        if self.root.is_dir() and {p.name for p in self.root.iterdir()} <= {".hydra"}:
+            shutil.rmtree(self.root, ignore_errors=True)
+
+    def has_checkpoint(self) -> bool:
+        return self.last.is_file()
+
+    def final_checkpoint(self, cfg: schema.TrainConfig) -> str:
+        """The policy the run's training ended on (see :func:`final_checkpoint`)."""
+        return final_checkpoint(cfg.train.stop_when_solved, self.checkpoint(SOLVED).is_file())
+
+    def load_policy(self, cfg: schema.TrainConfig, env: Any, checkpoint: str) -> Any:
+        """The actor of ``checkpoints/<checkpoint>``, built for ``cfg`` and sized for ``env``."""
+        actor, _ = build.make_networks(cfg.agent, env, cfg.device)
+        actor.load_state_dict(load_checkpoint(self.checkpoint(checkpoint))["actor"])
+        return actor
+
+
+def final_checkpoint(stop_when_solved: bool, solved: bool) -> str:
+    """The policy the end of training evaluates: the first to meet the bar when training stops
+    there (``train.stop_when_solved``), else the best evaluation return (the paper's choice)."""
+    return SOLVED if stop_when_solved and solved else BEST
+
+
+def resumed_config(config: schema.TrainConfig, overridden: list[str]) -> schema.TrainConfig:
+    """The stored config of the run named by ``config.resume``, with the overrides a resume
+    accepts (``overridden``: the keys given on the command line)."""
+    run = RunFolder(config.resume)
+    require(run.root.is_dir(), "resume", str(run.root), "an existing training run folder")
+    require(
+        run.has_checkpoint(), "resume", str(run.root), "a training run folder with a checkpoint"
+    )
+    for key in overridden:
+        require(
+            key in RESUME_OVERRIDES or key.startswith("hydra."),
+            key,
+            "(overridden)",
+            f"a resumed run keeps its config; only {RESUME_OVERRIDES}",
+        )
+    stored = run.load_config()
+    stored.resume = config.resume
+    stored.debug = config.debug
+    for key in ("total_frames", "threads"):
+        if f"train.{key}" in overridden:
+            setattr(stored.train, key, getattr(config.train, key))
+    return stored
+
+
+# ------------------------------------------------------------------------------ episodes.csv
+EPISODE_COLUMNS = ("frame", "return", "outcome", "arrival_time", "E_propel", "released_at_start")
+
+
+class EpisodeLog:
+    """``episodes.csv``: a row per finished training episode, kept in memory, written atomically
+    at every checkpoint (so that it never runs ahead of the training state)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.rows: list[tuple] = []
+
+    def add(self, batch: TensorDictBase, frames_before: int) -> list[tuple]:
+        """Append a row per episode that ended in ``batch`` ``[N, T]``; return the new rows."""
+        nxt = batch["next"]
+        agent, step = nxt["done"].squeeze(-1).nonzero(as_tuple=True)
+        ended = nxt[agent, step]
+        frames = frames_before + (step + 1) * batch.shape[0]
+        outcome = ended["outcome"].squeeze(-1)
+        arrival = torch.where(outcome == ARRIVED, ended["time"].squeeze(-1), torch.nan)
+        new = sorted(
+            zip(
+                frames.tolist(),
+                ended["episode_return"].squeeze(-1).tolist(),
+                [OUTCOME_NAMES[o] for o in outcome.tolist()],
+                arrival.tolist(),
+                ended["E_propel"].squeeze(-1).tolist(),
+                [int(s) for s in ended["released_at_start"].squeeze(-1).tolist()],
+                strict=True,
+            ),
+            key=lambda row: row[0],
+        )
+        self.rows.extend(new)
+        return new
+
+    def load(self, up_to_frame: int) -> None:
+        """Read back the rows of a run being resumed, up to its checkpoint."""
+        with open(self.path, newline="") as file:
+            for r in csv.DictReader(file):
+                if int(r["frame"]) <= up_to_frame:
+                    arrival = float(r["arrival_time"]) if r["arrival_time"] else math.nan
+                    self.rows.append(
+                        (int(r["frame"]), float(r["return"]), r["outcome"], arrival,
+                         float(r["E_propel"]), int(r["released_at_start"]))
+                    )  # fmt: skip
+
+    def write(self) -> None:
+        text = io.StringIO()
+        writer = csv.writer(text)
+        writer.writerow(EPISODE_COLUMNS)
+        for frame, ret, outcome, arrival, energy, at_start in self.rows:
+            arrival_text = "" if math.isnan(arrival) else repr(arrival)
+            writer.writerow([frame, repr(ret), outcome, arrival_text, repr(energy), at_start])
+        write_text_atomic(self.path, text.getvalue())
+
+
+def read_episodes(path: Path) -> dict[str, np.ndarray]:
+    """``episodes.csv`` as columns: ``frame``, ``return``, ``outcome`` and ``released_at_start``."""
+    with open(path, newline="") as file:
+        rows = list(csv.DictReader(file))
+    return {
+        "frame": np.array([int(r["frame"]) for r in rows], dtype=np.int64),
+        "return": np.array([float(r["return"]) for r in rows]),
+        "outcome": np.array([r["outcome"] for r in rows], dtype=object),
+        "released_at_start": np.array([r["released_at_start"] == "1" for r in rows], dtype=bool),
+    }
+
+
+# --------------------------------------------------------------------------- evaluations.csv
+# The per-phase columns are the cumulative wall-clock seconds of this process in each phase of
+# the training loop (collecting, updating, evaluating, checkpointing, logging).
+PHASES = ("collect", "update", "eval", "checkpoint", "log")
+EVALUATION_COLUMNS = (
+    "frames",
+    "updates",
+    "wall_time",
+    "unix_time",
+    "return",
+    "success_rate",
+    "arrival_time",
+    "energy_ratio",
+    "angle_correlation",
+    "solved",
+    *(f"{phase}_s" for phase in PHASES),
+)
+
+
+class EvaluationLog:
+    """``evaluations.csv``: one row per periodic evaluation, rewritten atomically."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.rows: list[str] = []
+
+    def add(self, metrics: dict[str, Any]) -> None:
+        self.rows.append(",".join(_cell(metrics.get(k)) for k in EVALUATION_COLUMNS))
+        write_text_atomic(self.path, "\n".join([",".join(EVALUATION_COLUMNS), *self.rows]) + "\n")
+
+    def load(self, up_to_frame: int) -> None:
+        """Read back the rows up to a checkpoint (older runs' rows lack the phase columns)."""
+        self.rows = [
+            ",".join(_cell(row.get(k)) for k in EVALUATION_COLUMNS)
+            for row in read_evaluations(self.path)
+            if row["frames"] <= up_to_frame
+        ]
+
+
+def _cell(value: Any) -> str:
+    return "" if value is None else str(value)
+
+
+def read_evaluations(path: Path) -> list[dict[str, Any]]:
+    """Rows of ``evaluations.csv`` with numbers as numbers (None where empty), ``solved`` bool."""
+    if not Path(path).is_file():
+        return []
+    with open(path, newline="") as file:
+        rows = list(csv.DictReader(file))
+
+    def value(key: str, text: str | None) -> Any:
+        if key == "solved":
+            return text == "True"
+        if text in (None, "", "None"):
+            return None
+        return int(text) if key in ("frames", "updates") else float(text)
+
+    return [{key: value(key, text) for key, text in row.items()} for row in rows]
