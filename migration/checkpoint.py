@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import math
 import shutil
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import torch
 from omegaconf import OmegaConf
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import SACLoss, SoftUpdate
 
@@ -106,6 +107,7 @@ class TrainingState:
     loss: SACLoss
     target_updater: SoftUpdate
     optimizers: dict[str, torch.optim.Optimizer]
+    update: Callable[[TensorDictBase], TensorDictBase]  # one gradient step on a replay batch
     env: MigrationEnv
     buffer: TensorDictReplayBuffer
     progress: Progress = field(default_factory=Progress)

@@ -31,7 +31,7 @@ from migration.agents.sac import (
     learning_rate,
     make_loss,
     make_optimizers,
-    sac_update,
+    make_update,
     set_learning_rate,
 )
 from migration.checkpoint import CheckpointError, TrainingState
@@ -123,11 +123,13 @@ def make_training_state(cfg: schema.TrainConfig, flow) -> TrainingState:
     env = build.make_env(cfg, flow)
     actor, qvalue = build.make_networks(cfg.agent, env, cfg.device)
     loss, target_updater = make_loss(actor, qvalue, cfg.agent)
+    optimizers = make_optimizers(loss, cfg.agent.lr, fused=cfg.agent.fused_adam)
     return TrainingState(
         actor=actor,
         loss=loss,
         target_updater=target_updater,
-        optimizers=make_optimizers(loss, cfg.agent.lr),
+        optimizers=optimizers,
+        update=make_update(loss, optimizers, cfg.agent),
         env=env,
         buffer=build.make_replay_buffer(cfg.agent, cfg.device),
     )
@@ -159,7 +161,7 @@ def update(state: TrainingState, cfg: schema.TrainConfig, logs: Logs, clock: Pha
     set_learning_rate(state.optimizers, lr)  # from progress alone, so resuming keeps it
     steps = int(progress.updates_owed)
     for _ in range(steps):
-        losses = sac_update(state.loss, state.optimizers, state.buffer.sample())
+        losses = state.update(state.buffer.sample())
         state.target_updater.step()
         progress.updates += 1
     progress.updates_owed -= steps

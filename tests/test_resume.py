@@ -179,16 +179,21 @@ def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp
     from migration.agents.sac import SACConfig
     from migration.flows.double_gyre import DoubleGyreConfig
 
-    real_update, calls = training.sac_update, {"n": 0}
+    real_make_update, calls = training.make_update, {"n": 0}
 
-    def update_that_diverges(loss, optimizers, batch):
-        calls["n"] += 1
-        out = real_update(loss, optimizers, batch)
-        if calls["n"] > 40:  # after the first checkpoint
-            out = TensorDict({k: torch.full_like(v, float("nan")) for k, v in out.items()}, [])
-        return out
+    def make_update_that_diverges(loss, optimizers, cfg):
+        real_update = real_make_update(loss, optimizers, cfg)
 
-    monkeypatch.setattr(training, "sac_update", update_that_diverges)
+        def update(batch):
+            calls["n"] += 1
+            out = real_update(batch)
+            if calls["n"] > 40:  # after the first checkpoint
+                out = TensorDict({k: torch.full_like(v, float("nan")) for k, v in out.items()}, [])
+            return out
+
+        return update
+
+    monkeypatch.setattr(training, "make_update", make_update_that_diverges)
     overrides = [o for o in RUN if not o.startswith("eval.")] + [
         "train.checkpoint_every_frames=1024"
     ]
