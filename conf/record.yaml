@@ -6,7 +6,7 @@ defaults:
   - flow: rayleigh_benard
   - _self_
 
-threads: 2        # torch intra-op threads of the solver
+threads: 1        # torch intra-op threads of the solver (2 is faster only on idle cores)
 progress: true    # the tqdm bar, in free-fall time
 debug: false      # show tracebacks of config and recording errors
 

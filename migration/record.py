@@ -467,6 +467,7 @@ def write_recording(
         "reynolds": _mean_std(samples, ("reynolds",))["reynolds"],
         "u_rms": u_rms,
         "max_speed": stored.max_speed,
+        "windows": window_means(samples, cfg.spinup, cfg.recording_duration),
         "interpolation_error": interpolation_error(stored, probes, u_rms, cfg.interval),
         "spinup": {k: v for k, v in state["spinup"].items() if k != "samples"},
         "wall_clock_s": {
@@ -487,6 +488,23 @@ def _mean_std(samples: dict[str, list[float]], names: Iterable[str]) -> dict[str
         name: {"mean": statistics.fmean(samples[name]), "std": statistics.pstdev(samples[name])}
         for name in names
     }
+
+
+def window_means(samples: dict[str, list[float]], spinup: float, duration: float) -> dict:
+    """Means of the observables over consecutive ``STATIONARY_WINDOW_FF`` windows of the
+    recording (times since its start), and the relative drift of the kinetic energy from the
+    first window to the last: how stationary the recorded flow is."""
+    times = [t - spinup for t in samples["time"]]
+    count = max(1, math.floor(duration / STATIONARY_WINDOW_FF + 1e-9))
+    width = duration / count
+    windows = []
+    for k in range(count):
+        start, end = k * width, (k + 1) * width
+        means = {name: _window_mean(times, samples[name], start, end) for name in SAMPLED}
+        windows.append({"from": start, "to": end, **means})
+    energy = [w["kinetic_energy"] for w in windows]
+    mean = statistics.fmean(samples["kinetic_energy"])
+    return {"windows": windows, "kinetic_energy_drift": (energy[-1] - energy[0]) / mean}
 
 
 def interpolation_error(

@@ -71,6 +71,7 @@ def test_a_recording_holds_the_solver_fields_after_the_spinup(produced):
     for name in ("nusselt", "reynolds", "u_rms", "wall_clock_s", "interpolation_error"):
         assert name in meta
     assert meta["interpolation_error"]["between_snapshots"]["velocity_rms"] > 0
+    assert len(meta["windows"]["windows"]) == 1 and "kinetic_energy_drift" in meta["windows"]
 
 
 def test_a_present_recording_is_found_not_produced_again(produced, monkeypatch):
@@ -93,6 +94,14 @@ def test_downsampling_keeps_the_value_at_each_coarse_node():
     coarse = record.downsample(linear, 4)
     yc, xc = torch.meshgrid(4 * (torch.arange(2) + 0.5), 4 * (torch.arange(4) + 0.5), indexing="ij")
     torch.testing.assert_close(coarse, 3 * xc - 2 * yc)
+
+
+def test_the_spinup_criterion_finds_where_the_kinetic_energy_settles():
+    t = [0.5 * k for k in range(1, 201)]  # a spin-up of 100 free-fall times
+    settles_at_50 = record.stationarity(t, [min(x, 50.0) for x in t], 100.0)
+    assert settles_at_50["met"] and settles_at_50["settled_from"] == 50.0
+    still_rising = record.stationarity(t, [1.0 + x for x in t], 100.0)
+    assert not still_rising["met"]
 
 
 # --------------------------------------------------------------------------------- damage

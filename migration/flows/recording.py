@@ -72,7 +72,7 @@ class RecordedRayleighBenardConfig(RayleighBenardConfig):
 
     mach: float = 0.2  # the simulate default: free-fall velocity / lattice sound speed
     spinup: float = 100.0  # free-fall times run from the conductive start before recording
-    interval: float = 0.05  # free-fall times between snapshots
+    interval: float = 0.1  # free-fall times between snapshots
     recording_duration: float = 200.0  # free-fall times recorded (snapshots at 0..duration)
     stored_resolution: int = 64  # nodes across H in the stored fields (resolution / even k)
     stored_dtype: str = "float16"  # "float16" or "float32"
