@@ -2,8 +2,10 @@
 
 The flow is read from a recording of the lattice Boltzmann solver (Ra = 1e8, Pr = 0.71,
 Gamma = 2; :mod:`migration.flows.recording`), produced on first use. Units of what the agent
-sees: lengths in H; velocities, and with them ``env.propel_max``, in the unit that
-``flow.velocity_scale`` sets (see docs/rayleigh_benard.md, "Units of the task").
+sees: lengths in H; velocities and times, and with them everything in ``env``, in the unit that
+``flow.units`` names: by default the paper's lattice units at Mach 0.1 (a velocity unit of
+U / (10 sqrt 3), a time unit of 10 sqrt(3) free-fall times), ``flow.units=free_fall`` for
+free-fall units (docs/rayleigh_benard.md, "Units of the task").
 """
 
 from __future__ import annotations
@@ -41,7 +43,10 @@ CASE = Case(
     schema=RecordedRayleighBenardConfig,
     defaults={
         # The paper's task (Sec. IV): from the top-right corner (2, 1) to (0.25, 0.8), each
-        # component of u_propel bounded by 0.02; dt and t_max in the flow's time unit.
+        # component of u_propel bounded by 0.02 (0.35 U in lattice units at Mach 0.1); dt 0.5
+        # moves an agent at most 0.045 H a step, under delta_0; t_max 150 = 8.7 free-fall times,
+        # twice the paper's arrival at t ~ 65; training releases into the first 2500 time units
+        # (144 free-fall times) of the default recording, evaluation into the rest.
         "env": {
             "start": [2.0, 1.0],
             "goal": [0.25, 0.8],
@@ -50,7 +55,7 @@ CASE = Case(
             "t_max": 150.0,
             "time_bonus": 0.25,
             "random_start_time": 0.0,
-            "release_time_span": 1000.0,
+            "release_time_span": 2500.0,
         },
         # releases at 32 held-out times of the recording; the paper keeps the best-return policy
         "eval": {"episodes": 32},

@@ -54,6 +54,7 @@ KEY_FIELDS = (
     "stored_dtype",
 )
 MAX_SNAPSHOTS = 1_000_000
+UNITS = ("lattice", "free_fall")
 HOT_WALL, COLD_WALL = 0.5, -0.5  # free-fall temperature of the bottom and top walls
 
 
@@ -78,7 +79,12 @@ class RecordedRayleighBenardConfig(RayleighBenardConfig):
     stored_dtype: str = "float16"  # "float16" or "float32"
     cache_dir: str = "outputs/recordings"  # where recordings are found or produced
     recording_path: str | None = None  # a recording file to use instead; its key must match
-    velocity_scale: float = 1.0  # k: the flow read is u = k u_ff(x, k t) (RecordedFlow)
+    # The unit of the velocities and times the agent sees (env.propel_max, dt, t_max, ...):
+    # "lattice" reads them as the paper does, in lattice units of a solver run at lattice_mach
+    # (velocity unit k U with k = lattice_mach / sqrt(3), time unit H / (k U)); "free_fall" in
+    # free-fall units (k = 1). The recording itself is always stored in free-fall units.
+    units: str = "lattice"
+    lattice_mach: float = 0.1  # the authors' Mach number, for units=lattice
 
     def check(self, prefix: str = "flow") -> None:
         """Raise :class:`ConfigError` naming the first field out of range."""
@@ -140,7 +146,18 @@ class RecordedRayleighBenardConfig(RayleighBenardConfig):
             self.recording_path,
             "null or a recording file (.pt)",
         )
-        finite_in("velocity_scale", 1e-9, 1e3, "a finite number in (0, 1e3]")
+        require(self.units in UNITS, f"{prefix}.units", self.units, f"one of {sorted(UNITS)}")
+        finite_in("lattice_mach", 1e-6, 0.3, "a Mach number in (0, 0.3]")
+
+    @property
+    def velocity_scale(self) -> float:
+        """``k``: the agent's velocity unit over the free-fall velocity (see ``units``)."""
+        return self.lattice_mach / math.sqrt(3) if self.units == "lattice" else 1.0
+
+    @property
+    def time_span(self) -> float:
+        """The recording's duration in the agent's time unit, ``recording_duration / k``."""
+        return self.recording_duration / self.velocity_scale
 
     @property
     def snapshots(self) -> int:

@@ -213,8 +213,9 @@ BAD_VALUES = [
     ("stored_dtype", "int8"),
     ("cache_dir", ""),
     ("recording_path", ""),
-    ("velocity_scale", 0.0),
-    ("velocity_scale", math.nan),
+    ("units", "furlongs"),
+    ("lattice_mach", 0.0),
+    ("lattice_mach", math.nan),
 ]
 
 
