@@ -101,10 +101,10 @@ def ensure_recording(cfg: RecordedRayleighBenardConfig, progress: bool = True) -
         return path
     cache = writable_cache_dir(cfg.cache_dir)
     path = cache / f"{recording_name(cfg)}.pt"
-    if is_intact(path, recording_key(cfg)):
+    if is_intact(path, recording_key(cfg), repair=False):
         return path
     with _lock(path, progress):
-        if not is_intact(path, recording_key(cfg)):  # another process may have made it
+        if not is_intact(path, recording_key(cfg), repair=True):  # or made by another process
             produce_recording(cfg, path, progress)
     return path
 
@@ -126,15 +126,21 @@ def writable_cache_dir(cache_dir: str) -> Path:
     return path
 
 
-def is_intact(path: Path, key: dict[str, Any]) -> bool:
-    """Whether the cache's recording ``path`` is there and verifies; a corrupt one (file or
-    metadata) is reported on stderr by name and removed, so that it is regenerated."""
+def is_intact(path: Path, key: dict[str, Any], repair: bool) -> bool:
+    """Whether the cache's recording ``path`` is there and verifies.
+
+    With ``repair`` (only under the lock: without it, a recording another process is still
+    writing would look corrupt) a corrupt one (file or metadata) is reported on stderr by name
+    and removed, so that it is regenerated.
+    """
     if not path.exists() and not metadata_path(path).exists():
         return False
     try:
         read_recording(path, key)
         return True
     except (CorruptRecording, ConfigError) as error:
+        if not repair:
+            return False
         print(f"warning: {error}; regenerating it", file=sys.stderr)
         path.unlink(missing_ok=True)
         metadata_path(path).unlink(missing_ok=True)

@@ -138,6 +138,14 @@ def test_a_damaged_recording_is_refused_by_name_and_regenerated(tmp_path, damage
     assert not list(tmp_path.glob("*.partial"))
 
 
+def test_outside_the_lock_a_recording_being_written_is_left_alone(tmp_path):
+    cfg = tiny(tmp_path)
+    path = record.ensure_recording(cfg, progress=False)
+    drop_metadata(path)  # as between writing the .pt and its .json
+    assert not record.is_intact(path, record.recording_key(cfg), repair=False)
+    assert path.exists()
+
+
 def test_a_recording_of_another_key_in_its_place_is_refused_and_regenerated(tmp_path, capfd):
     cfg, other = tiny(tmp_path), tiny(tmp_path, seed=1)
     path, other_path = (record.ensure_recording(c, progress=False) for c in (cfg, other))
