@@ -1,0 +1,69 @@
+"""The fused step against the reference step, eager and compiled."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from migration.flows.lbm import (
+    LatticeUnits,
+)
+from migration.flows.lbm.layout import PaddedLayout
+from migration.flows.lbm.step import (
+    StepParameters,
+    compiled_fused_step,
+    fused_step,
+    lbm_step,
+)
+
+
+def _moving_state(shape, dtype, seed=2):
+    """9 + 5 populations ``[ny, nx]`` with every population moving."""
+    gen = torch.Generator().manual_seed(seed)
+    f = [1e-2 * torch.randn(*shape, generator=gen, dtype=dtype) for _ in range(9)]
+    g = [0.1 * torch.randn(*shape, generator=gen, dtype=dtype) for _ in range(5)]
+    return f, g
+
+
+def _run_fused(step, f, g, params, layout, steps):
+    """``steps`` fused steps from ``[ny, nx]`` planes; returns the ``[ny, nx]`` cell views."""
+    dtype = f[0].dtype
+    current = [layout.new_plane(dtype, "cpu") for _ in range(14)]
+    spare = [layout.new_plane(dtype, "cpu") for _ in range(14)]
+    for plane, values in zip(current, f + g, strict=True):
+        layout.cell(plane).copy_(values)
+    masks = layout.side_masks("cpu")
+    for _ in range(steps):
+        step(current[:9], current[9:], spare[:9], spare[9:], params, masks, layout)
+        current, spare = spare, current
+    return current
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=str)
+def test_fused_step_is_the_reference_step(dtype):
+    shape = (9, 14)  # walls on every side within reach of every node
+    units = LatticeUnits(ra=1e6, pr=0.71, resolution=shape[0], mach=0.2)
+    params = StepParameters.from_units(units).as_tensor(dtype, "cpu")
+    layout = PaddedLayout(*shape, itemsize=torch.empty((), dtype=dtype).element_size())
+    f, g = _moving_state(shape, dtype)
+    fused = _run_fused(fused_step, f, g, params, layout, steps=15)
+    for _ in range(15):
+        f, g = lbm_step(f, g, params)
+    for plane, reference in zip(fused, f + g, strict=True):
+        torch.testing.assert_close(layout.cell(plane), reference, atol=0, rtol=0)
+        outside = plane.clone()
+        layout.cell(outside).zero_()
+        assert not outside.any()  # halo and lead stay zero
+
+
+def test_compiled_step_matches_eager():
+    shape = (48, 48)
+    units = LatticeUnits(ra=1e5, pr=0.71, resolution=48, mach=0.1)
+    params = StepParameters.from_units(units).as_tensor(torch.float32, "cpu")
+    layout = PaddedLayout(*shape)
+    f, g = _moving_state(shape, torch.float32)
+    eager = _run_fused(fused_step, f, g, params, layout, steps=10)
+    step = compiled_fused_step(layout, torch.float32, torch.device("cpu"))
+    compiled = _run_fused(step, f, g, params, layout, steps=10)
+    for a, b in zip(compiled, eager, strict=True):
+        torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
