@@ -1,4 +1,10 @@
-"""Atomic file writes: a crash mid-write never leaves a truncated file behind."""
+"""Atomic file writes: a crash mid-write never leaves a truncated file behind.
+
+A write goes to a temporary file ``.<name>.<random>.tmp`` beside its target, renamed onto it
+when complete; a process killed before the rename leaves that file, which the next start of
+its owner removes (:data:`TEMPORARY_SUFFIX`). The file gets the mode the user's umask gives,
+as ``open()`` would.
+"""
 
 from __future__ import annotations
 
@@ -12,13 +18,16 @@ from typing import Any, BinaryIO
 
 import torch
 
+TEMPORARY_SUFFIX = ".tmp"
+
 
 def write_atomic(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
     """Call ``write(file)`` on a temporary file beside ``path``, then rename it onto ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=TEMPORARY_SUFFIX)
     try:
+        os.fchmod(fd, 0o666 & ~current_umask())  # mkstemp's 0600, as open() would make it
         with os.fdopen(fd, "wb") as file:
             write(file)
             file.flush()
@@ -28,6 +37,13 @@ def write_atomic(path: str | Path, write: Callable[[BinaryIO], None]) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def current_umask() -> int:
+    """The process's umask (read by setting it, then setting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:

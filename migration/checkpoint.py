@@ -1,15 +1,19 @@
 """The training state, saved and restored together; checkpoints and the on-disk replay buffer,
-written atomically and read without running code.
+written atomically, read without running code and verified against what was recorded when they
+were written.
 
 A checkpoint is a ``torch.save`` of plain containers of tensors and numbers, loaded back with
-``torch.load(weights_only=True)``, which refuses any pickled object that is not one of those.
-The replay buffer is kept as TensorDict memory maps (raw arrays plus JSON metadata): no pickle.
+``torch.load(weights_only=True)``, which refuses any pickled object that is not one of those;
+it carries the SHA-256 of its own content (:func:`content_digest`). The replay buffer is kept as
+TensorDict memory maps (raw arrays plus JSON metadata, no pickle); ``last.pt`` records the size
+and SHA-256 of each of its files. A mismatch is refused with :class:`CheckpointError`, never
+repaired. Checkpoints written before these records existed load unverified.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
-import shutil
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -21,65 +25,161 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import SACLoss, SoftUpdate
 
-from migration.atomic import save_torch_atomic
+from migration.atomic import write_atomic
 from migration.envs import MigrationEnv
 
 if TYPE_CHECKING:
     from migration.run_folder import RunFolder
 
 CHECKPOINT_FORMAT = "migration-checkpoint-v1"
+DIGEST = "content_sha256"  # a checkpoint's digest of its own content (absent in older ones)
 
 
 class CheckpointError(ValueError):
-    """A file that is not one of our checkpoints, or one from another configuration."""
+    """A file that is not one of our checkpoints, one that does not match what was recorded
+    when it was written, or one from another configuration."""
 
 
+def checkpoint_step(step: str) -> None:
+    """Marks the end of each step of a checkpoint's write sequence (:meth:`TrainingState.save`);
+    does nothing. A fault-injection test replaces it to kill the process right there."""
+
+
+def one_line(error: BaseException) -> str:
+    """``"<type>: <first line of the message>"``, at most 200 characters of it."""
+    text = str(error).strip()
+    return f"{type(error).__name__}: {text.splitlines()[0][:200] if text else ''}"
+
+
+# --------------------------------------------------------------------- verified content
+def content_digest(obj: Any) -> str:
+    """SHA-256 of nested dicts, lists and tuples of tensors and plain values, independent of
+    how they were serialised: ``torch.load`` of a saved object gives the same digest."""
+    digest = hashlib.sha256()
+
+    def feed(node: Any) -> None:
+        if isinstance(node, torch.Tensor):
+            node = node.detach().cpu().contiguous()
+            digest.update(f"tensor {node.dtype} {tuple(node.shape)};".encode())
+            digest.update(node.reshape(-1).view(torch.uint8).numpy().tobytes())
+        elif isinstance(node, dict):
+            digest.update(f"dict {len(node)};".encode())
+            for key in sorted(node, key=repr):
+                feed(key)
+                feed(node[key])
+        elif isinstance(node, list | tuple):
+            digest.update(f"{type(node).__name__} {len(node)};".encode())
+            for item in node:
+                feed(item)
+        else:
+            digest.update(f"{type(node).__name__} {node!r};".encode())
+
+    feed(obj)
+    return digest.hexdigest()
+
+
+def file_record(path: Path) -> dict[str, Any]:
+    """What :func:`verify_file` checks a file against later: its size and SHA-256."""
+    with open(path, "rb") as file:
+        sha256 = hashlib.file_digest(file, "sha256").hexdigest()
+    return {"size": path.stat().st_size, "sha256": sha256}
+
+
+def verify_file(path: Path, record: dict[str, Any]) -> None:
+    """Refuse ``path`` unless it has the size and SHA-256 of ``record`` (:func:`file_record`)."""
+    if not path.is_file():
+        raise CheckpointError(f"{path} is missing: the checkpoint recorded it")
+    size = path.stat().st_size
+    if size != record["size"]:
+        raise CheckpointError(f"{path} is damaged: {size} bytes, not the {record['size']} written")
+    if file_record(path)["sha256"] != record["sha256"]:
+        raise CheckpointError(f"{path} is damaged: its SHA-256 is not the one recorded")
+
+
+# ------------------------------------------------------------------------- checkpoints
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    save_torch_atomic(path, {"format": CHECKPOINT_FORMAT, **payload})
+    """Write ``payload`` with its :func:`content_digest`, atomically: the rename onto ``path``
+    is the moment the new checkpoint replaces the old one."""
+    content = {"format": CHECKPOINT_FORMAT, **payload}
+    content[DIGEST] = content_digest(content)
+
+    def write(file) -> None:
+        torch.save(content, file)
+        checkpoint_step(f"{Path(path).name} written")  # complete but not yet renamed
+
+    write_atomic(path, write)
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
-    """Load one of our checkpoints without executing code (``weights_only=True``)."""
+    """Load one of our checkpoints without executing code (``weights_only=True``) and check
+    its content against the digest written with it (older checkpoints have none)."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no checkpoint at {path}")
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # an unpickling refusal or a damaged file: not ours to trust
-        reason = str(error).strip().splitlines()[0][:200] if str(error).strip() else ""
-        raise CheckpointError(
-            f"{path} is not a migration checkpoint ({type(error).__name__}: {reason})"
-        ) from None
+        raise CheckpointError(f"{path} is not a migration checkpoint ({one_line(error)})") from None
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not a migration checkpoint (format {CHECKPOINT_FORMAT})")
+    digest = data.pop(DIGEST, None)
+    if digest is not None and digest != content_digest(data):
+        raise CheckpointError(f"{path} is damaged: its content does not match its digest")
     return data
 
 
-def save_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> dict[str, Any]:
-    """Write the buffer's transitions under ``directory`` (via a temporary folder and a rename).
+def load_state(target: Any, state: dict[str, Any], path: Path) -> None:
+    """``target.load_state_dict(state)``; a state of other sizes or keys is refused by name."""
+    try:
+        target.load_state_dict(state)
+    except (RuntimeError, KeyError, ValueError) as error:
+        raise CheckpointError(
+            f"{path} does not fit this configuration ({one_line(error)})"
+        ) from None
 
-    Returns what :func:`load_buffer` needs besides the folder: its size and the writer's state.
+
+# ------------------------------------------------------------------------ replay buffer
+def save_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> dict[str, Any]:
+    """Write the buffer's transitions into ``directory``, a folder that must not exist yet.
+
+    Returns what :func:`load_buffer` needs besides the folder: its size, the writer's state and
+    the record (:func:`file_record`) of every file written, by path relative to ``directory``.
     """
     size = len(buffer)
-    tmp = directory.with_name(directory.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
     if size:
-        buffer.storage[:size].memmap(prefix=tmp)
+        buffer.storage[:size].memmap(prefix=directory)
     else:
-        tmp.mkdir(parents=True)
-    shutil.rmtree(directory, ignore_errors=True)
-    tmp.rename(directory)
-    return {"size": size, "writer": dict(buffer.writer.state_dict())}
+        directory.mkdir(parents=True)
+    files = {
+        path.relative_to(directory).as_posix(): file_record(path)
+        for path in sorted(directory.rglob("*"))
+        if path.is_file()
+    }
+    return {"size": size, "writer": dict(buffer.writer.state_dict()), "files": files}
 
 
 def load_buffer(buffer: TensorDictReplayBuffer, directory: Path, saved: dict[str, Any]) -> None:
-    """Refill an empty buffer with what :func:`save_buffer` wrote, in the same slots."""
+    """Refill an empty buffer with what :func:`save_buffer` wrote, in the same slots, after
+    checking every file against its record (older checkpoints have none)."""
+    for name, record in saved.get("files", {}).items():
+        verify_file(directory / name, record)
     if saved["size"]:
         if not (directory / "meta.json").is_file():
-            raise FileNotFoundError(f"the replay buffer of this checkpoint is missing: {directory}")
-        data = TensorDict.load_memmap(directory)
+            raise CheckpointError(f"the replay buffer of this checkpoint is missing: {directory}")
+        sizes = {path: path.stat().st_size for path in directory.rglob("*") if path.is_file()}
+        try:
+            data = TensorDict.load_memmap(directory)
+        except Exception as error:  # damaged metadata or arrays: refuse, never repair
+            raise CheckpointError(
+                f"{directory} is not a readable replay buffer ({one_line(error)})"
+            ) from None
+        grown = [path.name for path, size in sizes.items() if path.stat().st_size != size]
+        if grown:  # a memory map shorter than its metadata says: the reader zero-filled it
+            raise CheckpointError(f"{directory} is damaged: {grown} shorter than their metadata")
         if data.shape[0] != saved["size"]:
-            raise CheckpointError(f"{directory} holds {data.shape[0]} transitions, not {saved}")
+            raise CheckpointError(
+                f"{directory} holds {data.shape[0]} transitions, not {saved['size']}"
+            )
         buffer.extend(data.clone())
     buffer.writer.load_state_dict(saved["writer"])
 
@@ -113,21 +213,25 @@ class TrainingState:
     progress: Progress = field(default_factory=Progress)
 
     def save(self, run: RunFolder, config: Any) -> None:
-        """Write ``checkpoints/last.pt`` with its replay buffer; older buffers are removed."""
+        """Write ``checkpoints/last.pt`` with its replay buffer, in an order a kill cannot break:
+        the buffer into a folder of a fresh name (never the live one), then the one atomic
+        rename of ``last.pt`` that commits both, then the removal of the older buffers. A kill
+        before the rename leaves the previous checkpoint whole; what it wrote is removed at the
+        next start (:meth:`RunFolder.discard_beyond_checkpoint`)."""
+        frames = self.progress.frames
         for name, param in self.loss.named_parameters():
             if not torch.isfinite(param).all():
-                raise CheckpointError(
-                    f"parameter {name} is not finite at frame {self.progress.frames}"
-                )
-        buffer_dir = run.buffer_dir(self.progress.frames)
+                raise CheckpointError(f"parameter {name} is not finite at frame {frames}")
+        buffer_dir = run.new_buffer_dir(frames)
         saved_buffer = save_buffer(self.buffer, buffer_dir)
+        checkpoint_step("buffer written")
         save_checkpoint(
             run.last,
             {
                 "actor": self.actor.state_dict(),
                 "loss": self.loss.state_dict(),
                 "optimizers": {k: opt.state_dict() for k, opt in self.optimizers.items()},
-                "progress": asdict(self.progress),
+                "progress": asdict(self.progress) | {"last_checkpoint": frames},
                 "rng": {"torch": torch.get_rng_state(), "env": self.env.generator.get_state()},
                 "env_state": self.env.running_state().to_dict(),
                 "buffer": {"dir": buffer_dir.name, **saved_buffer},
@@ -135,28 +239,31 @@ class TrainingState:
                 "config": OmegaConf.to_container(OmegaConf.structured(config)),
             },
         )
-        for path in run.buffer_dirs():
-            if path != buffer_dir:
-                shutil.rmtree(path, ignore_errors=True)
-        self.progress.last_checkpoint = self.progress.frames
+        checkpoint_step("last.pt committed")
+        self.progress.last_checkpoint = frames
+        run.remove_buffers_except(buffer_dir)
+        checkpoint_step("old buffers removed")
 
     def restore(self, run: RunFolder) -> torch.Tensor:
-        """Load ``checkpoints/last.pt`` back; returns the torch RNG state to set once the
-        collector is built (its construction draws random numbers)."""
+        """Load ``checkpoints/last.pt`` back, every file verified first, then discard what a
+        killed run wrote beyond it; returns the torch RNG state to set once the collector is
+        built (its construction draws random numbers)."""
         saved = load_checkpoint(run.last)
         if saved["observation_size"] != self.env.observation_size:
             raise CheckpointError(
                 f"the checkpoint's observation has {saved['observation_size']} entries, "
                 f"this configuration's {self.env.observation_size}"
             )
-        self.actor.load_state_dict(saved["actor"])
-        self.loss.load_state_dict(saved["loss"])
+        load_state(self.actor, saved["actor"], run.last)
+        load_state(self.loss, saved["loss"], run.last)
         for key, opt in self.optimizers.items():
-            opt.load_state_dict(saved["optimizers"][key])
+            load_state(opt, saved["optimizers"][key], run.last)
         self.env.generator.set_state(saved["rng"]["env"])
         self.env.restore(TensorDict(saved["env_state"], batch_size=self.env.batch_size))
-        load_buffer(self.buffer, run.checkpoints / saved["buffer"]["dir"], saved["buffer"])
+        buffer_dir = run.checkpoints / saved["buffer"]["dir"]
+        load_buffer(self.buffer, buffer_dir, saved["buffer"])
         self.progress = Progress(**saved["progress"])
+        run.discard_beyond_checkpoint(self.progress.frames, buffer_dir)
         return saved["rng"]["torch"]
 
     def save_policy(self, path: Path, metrics: dict[str, Any]) -> None:

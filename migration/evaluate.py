@@ -25,7 +25,7 @@ from migration.atomic import write_json_atomic
 from migration.cases import cases
 from migration.envs import ARRIVED, OUTCOME_NAMES, MigrationEnv
 from migration.flows import Flow
-from migration.run_folder import CHECKPOINTS, RunFolder, read_episodes
+from migration.run_folder import CHECKPOINTS, RunFolder, RunFolderBusy, read_episodes
 
 Trajectory = dict[str, Any]  # see rollout_smart and naive_trajectory
 
@@ -217,15 +217,17 @@ def is_solved(metrics: dict[str, Any], solved) -> bool:
 
 def evaluate_run(run_dir: str | Path, checkpoint: str | None = None) -> dict[str, Any]:
     """Evaluate a training run's checkpoint (default: the policy training ended on); write
-    ``metrics.json`` and the flow's figures into its evaluation folder."""
+    ``metrics.json`` and the flow's figures into its evaluation folder, holding the folder's
+    writer lock (:meth:`RunFolder.writer_lock`)."""
     run = RunFolder(run_dir)
     cfg = run.load_config()
-    final = run.final_checkpoint(cfg)
-    checkpoint = checkpoint or final
-    env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
-    actor = run.load_policy(cfg, env, checkpoint)
-    evaluation = evaluate_policy(env, actor)
-    return write_evaluation(run, cfg, evaluation, run.eval_dir(checkpoint, final), checkpoint)
+    with run.writer_lock():
+        final = run.final_checkpoint(cfg)
+        checkpoint = checkpoint or final
+        env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
+        actor = run.load_policy(cfg, env, checkpoint)
+        evaluation = evaluate_policy(env, actor)
+        return write_evaluation(run, cfg, evaluation, run.eval_dir(checkpoint, final), checkpoint)
 
 
 def write_evaluation(
@@ -254,7 +256,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     try:
         metrics = evaluate_run(args.run_dir, args.checkpoint)
-    except (FileNotFoundError, ValueError, FloatingPointError) as error:
+    except (FileNotFoundError, ValueError, FloatingPointError, RunFolderBusy) as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(1) from None
     width = max(map(len, metrics))

@@ -6,14 +6,17 @@ A run folder (Hydra's output folder of ``python -m migration.train``) holds::
     tensorboard/              TensorBoard event files (episode/*, train/*, eval/* scalars)
     episodes.csv              one row per finished training episode
     evaluations.csv           one row per periodic evaluation of the deterministic policy
-    checkpoints/last.pt       the training state (with buffer-<frames>/, the replay buffer)
+    checkpoints/last.pt       the training state (with buffer-<frames>-<id>/, its replay buffer)
     checkpoints/best.pt       the policy of the best evaluation return (the paper's choice)
     checkpoints/solved.pt     the first policy whose evaluation met the `solved` bar
     eval/                     metrics.json and figures of the policy training ended on
     eval-<checkpoint>/        the same for another checkpoint evaluated by hand
+    failed.json               in a sweep's job folder: why that job failed
+    .writer.lock, .writer.pid the lock of the one process writing into the folder, and its id
 
 Each log's writer and reader live side by side here, with the loading of a run's config and
-what a resumed run may override.
+what a resumed run may override. One process at a time writes into a run folder (a training or
+an evaluation: :meth:`RunFolder.writer_lock`).
 """
 
 from __future__ import annotations
@@ -21,18 +24,23 @@ from __future__ import annotations
 import csv
 import io
 import math
+import os
+import secrets
 import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from filelock import FileLock, Timeout
 from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 
 from migration import build, schema
-from migration.atomic import write_text_atomic
-from migration.checkpoint import load_checkpoint
+from migration.atomic import TEMPORARY_SUFFIX, write_atomic, write_text_atomic
+from migration.checkpoint import load_checkpoint, load_state
 from migration.checks import require
 from migration.envs import ARRIVED, OUTCOME_NAMES
 
@@ -40,6 +48,10 @@ BEST, LAST, SOLVED = "best.pt", "last.pt", "solved.pt"  # the checkpoints a run 
 CHECKPOINTS = (BEST, LAST, SOLVED)
 # Overrides a resumed run accepts; anything else would change what the checkpoint trained.
 RESUME_OVERRIDES = ("resume", "train.total_frames", "train.threads", "debug")
+
+
+class RunFolderBusy(RuntimeError):
+    """Another process is writing into the run folder."""
 
 
 class RunFolder:
@@ -52,19 +64,69 @@ class RunFolder:
         self.last = self.checkpoints / LAST  # the training state
         self.episodes_csv = self.root / "episodes.csv"
         self.evaluations_csv = self.root / "evaluations.csv"
+        self.failed_json = self.root / "failed.json"  # why a job of a sweep failed
         self.tensorboard = self.root  # TorchRL's logger adds the "tensorboard/" folder itself
+        self.tensorboard_events = self.root / "tensorboard"
+        self.lock_file = self.root / ".writer.lock"
+        self.pid_file = self.root / ".writer.pid"  # the process id of the lock's holder
 
     def checkpoint(self, name: str) -> Path:
         """``checkpoints/<name>``, one of :data:`CHECKPOINTS`."""
         require(name in CHECKPOINTS, "checkpoint", name, f"one of {list(CHECKPOINTS)}")
         return self.checkpoints / name
 
-    def buffer_dir(self, frames: int) -> Path:
-        """The replay buffer saved with the checkpoint at ``frames``."""
-        return self.checkpoints / f"buffer-{frames}"
+    def new_buffer_dir(self, frames: int) -> Path:
+        """A folder for the replay buffer of a checkpoint at ``frames``, of a name no folder has
+        (a second checkpoint at the same frames never writes into the live one)."""
+        while True:
+            path = self.checkpoints / f"buffer-{frames}-{secrets.token_hex(4)}"
+            if not path.exists():
+                return path
 
     def buffer_dirs(self) -> list[Path]:
         return [p for p in self.checkpoints.glob("buffer-*") if p.is_dir()]
+
+    def remove_buffers_except(self, live: Path) -> None:
+        """Remove every replay buffer folder but ``live`` (the one ``last.pt`` names)."""
+        for path in self.buffer_dirs():
+            if path != live:
+                shutil.rmtree(path)
+
+    def discard_beyond_checkpoint(self, frames: int, live_buffer: Path) -> None:
+        """Remove what a killed process wrote after its last checkpoint (at ``frames``, with
+        ``live_buffer``): temporary files of unfinished atomic writes, replay buffer folders
+        no checkpoint names, and TensorBoard scalars of steps after ``frames`` (which the
+        resumed run writes again). ``episodes.csv`` and ``evaluations.csv`` are cut when read."""
+        for path in self.root.rglob(f".*{TEMPORARY_SUFFIX}"):
+            if path.is_file():
+                path.unlink()
+        self.remove_buffers_except(live_buffer)
+        for path in sorted(self.tensorboard_events.rglob("events.out.tfevents.*")):
+            cut_tensorboard_events(path, frames)
+
+    @contextmanager
+    def writer_lock(self) -> Iterator[None]:
+        """Hold the folder for this process while it writes into it (a training or an
+        evaluation); another process asking is refused at once with :class:`RunFolderBusy`
+        naming the holder's process id. A process may take it again while it holds it."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        lock = FileLock(self.lock_file, timeout=0, is_singleton=True)
+        try:
+            lock.acquire()
+        except Timeout:
+            holder = self.pid_file.read_text().strip() if self.pid_file.is_file() else "?"
+            raise RunFolderBusy(
+                f"{self.root} is in use by process {holder} (a training or an evaluation "
+                "writing into it); wait for it to end or stop it"
+            ) from None
+        try:
+            if lock.lock_counter == 1:
+                write_text_atomic(self.pid_file, f"{os.getpid()}\n")
+            yield
+        finally:
+            if lock.lock_counter == 1:
+                self.pid_file.unlink(missing_ok=True)
+            lock.release()
 
     def eval_dir(self, checkpoint: str, final: str) -> Path:
         """``eval/`` for the policy training ended on (``final``), ``eval-<stem>/`` otherwise."""
@@ -101,8 +163,33 @@ class RunFolder:
     def load_policy(self, cfg: schema.TrainConfig, env: Any, checkpoint: str) -> Any:
         """The actor of ``checkpoints/<checkpoint>``, built for ``cfg`` and sized for ``env``."""
         actor, _ = build.make_networks(cfg.agent, env, cfg.device)
-        actor.load_state_dict(load_checkpoint(self.checkpoint(checkpoint))["actor"])
+        path = self.checkpoint(checkpoint)
+        load_state(actor, load_checkpoint(path)["actor"], path)
         return actor
+
+
+def cut_tensorboard_events(path: Path, up_to_step: int) -> None:
+    """Rewrite a TensorBoard event file without its scalars of steps after ``up_to_step``
+    (and without a last record cut short by a kill); a file with none is left as it is."""
+    from tensorboard.backend.event_processing.event_file_loader import LegacyEventFileLoader
+    from tensorboard.summary.writer.record_writer import RecordWriter
+
+    events = list(LegacyEventFileLoader(str(path)).Load())
+    kept = [e for e in events if not e.HasField("summary") or e.step <= up_to_step]
+    if len(kept) == len(events) and path.stat().st_size == _records_size(kept):
+        return
+
+    def write(file) -> None:
+        writer = RecordWriter(file)
+        for event in kept:
+            writer.write(event.SerializeToString())
+
+    write_atomic(path, write)
+
+
+def _records_size(events: list) -> int:
+    """Bytes of ``events`` as TFRecords: a length (8), its CRC (4), the data, its CRC (4)."""
+    return sum(16 + e.ByteSize() for e in events)
 
 
 def final_checkpoint(stop_when_solved: bool, solved: bool) -> str:

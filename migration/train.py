@@ -21,6 +21,7 @@ from typing import Any
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig
 from tensordict import TensorDictBase
 from torchrl.record.loggers.tensorboard import TensorboardLogger
@@ -34,8 +35,9 @@ from migration.agents.sac import (
     make_update,
     set_learning_rate,
 )
+from migration.atomic import write_json_atomic
 from migration.checkpoint import CheckpointError, TrainingState
-from migration.checks import ConfigError
+from migration.checks import ConfigError, require
 from migration.evaluate import evaluate_policy, evaluate_run, is_solved
 from migration.run_folder import (
     BEST,
@@ -44,6 +46,7 @@ from migration.run_folder import (
     EpisodeLog,
     EvaluationLog,
     RunFolder,
+    RunFolderBusy,
     final_checkpoint,
     resumed_config,
 )
@@ -210,9 +213,10 @@ def evaluate_and_keep_best(
 
 
 def checkpoint(state: TrainingState, cfg, run: RunFolder, logs: Logs, clock: PhaseClock) -> None:
-    """The training state, then the logs that must not run ahead of it."""
-    state.save(run, cfg)
+    """The logs up to now, then the training state that commits them: a kill in between
+    leaves logs ahead of the checkpoint, which a resumed run cuts back to it."""
     logs.flush()
+    state.save(run, cfg)
     clock.lap("checkpoint")
 
 
@@ -259,10 +263,21 @@ class PhaseClock:
         return time.perf_counter() - self.start
 
 
-class Interrupt:
-    """Turns SIGINT and SIGTERM into a request to stop at the next safe point."""
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM outside the training loop (setting up, or the final evaluation), where
+    every file is written atomically and the checkpoint is already whole."""
 
-    def __init__(self):
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class Interrupt:
+    """Turns SIGINT and SIGTERM into a request to stop at the next safe point (``signum``), or
+    with ``at_once`` into :class:`Interrupted`, raised wherever the process is."""
+
+    def __init__(self, at_once: bool = False):
+        self.at_once = at_once
         self.signum: int | None = None
 
     def __enter__(self) -> Interrupt:
@@ -272,6 +287,8 @@ class Interrupt:
         return self
 
     def _handle(self, signum, frame) -> None:
+        if self.at_once:
+            raise Interrupted(signum)
         self.signum = signum
 
     def __exit__(self, *exc) -> None:
@@ -281,21 +298,31 @@ class Interrupt:
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="train")
 def main(cfg: DictConfig) -> dict[str, Any] | None:
+    """Check the config, take the run folder and train into it; a refusal or a failure is one
+    line on stderr and exit status 2, or in a sweep (``-m``) a ``failed.json`` in the job's
+    folder and the next job."""
     debug = bool(cfg.get("debug", False))
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    run = RunFolder(HydraConfig.get().runtime.output_dir)
+    sweep = HydraConfig.get().mode == RunMode.MULTIRUN
     try:
-        config = schema.typed_config(cfg)
-        if config.resume:
-            overridden = [o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task]
-            config = resumed_config(config, overridden)
-        schema.validate(config)
-        metrics = train(config, run_dir, resume=bool(config.resume))
-    except (ConfigError, CheckpointError, TrainingError, FileNotFoundError) as error:
-        if isinstance(error, ConfigError):
-            RunFolder(run_dir).remove_if_unused()  # refused before any work: leave no folder
+        with Interrupt(at_once=True):
+            config = checked_config(cfg, run)
+            with run.writer_lock():
+                metrics = train(config, run.root, resume=bool(config.resume))
+    except Interrupted as stop:
+        resume = f"resume with: python -m migration.train resume={run.root}"
+        kept = f"its last checkpoint is whole; {resume}" if run.has_checkpoint() else "no work"
+        print(f"{stop}: stopped before the run was complete; {kept}", file=sys.stderr)
+        sys.exit(128 + stop.signum)
+    except (ConfigError, CheckpointError, TrainingError, RunFolderBusy, FileNotFoundError) as error:
         if debug:
             raise
         print(f"error: {error}", file=sys.stderr)
+        if sweep:  # record it and go on with the sweep's next job
+            write_json_atomic(run.failed_json, {"error": str(error), "type": type(error).__name__})
+            return None
+        if isinstance(error, ConfigError):
+            run.remove_if_unused()  # refused before any work: leave no folder
         sys.exit(2)
     if metrics is None:  # stopped by a signal, checkpoint written
         sys.exit(0)
@@ -303,8 +330,32 @@ def main(cfg: DictConfig) -> dict[str, Any] | None:
         f"{k}={metrics[k]:.3g}" if isinstance(metrics[k], float) else f"{k}={metrics[k]}"
         for k in ("success_rate", "arrival_time", "return", "energy_ratio", "angle_correlation")
     )
-    print(f"evaluation of {metrics['checkpoint']}: {summary}\nrun folder: {run_dir}")
+    print(f"evaluation of {metrics['checkpoint']}: {summary}\nrun folder: {run.root}")
     return metrics
+
+
+def checked_config(cfg: DictConfig, run: RunFolder) -> schema.TrainConfig:
+    """The typed, validated config of a start into ``run`` (Hydra's output folder): a resume
+    writes into the folder it resumes, and a fresh run into a folder holding no run."""
+    config = schema.typed_config(cfg)
+    if config.resume:
+        overridden = [o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task]
+        config = resumed_config(config, overridden)
+        require(
+            Path(config.resume).resolve() == run.root.resolve(),
+            "resume",
+            config.resume,
+            f"the output folder, not {run.root}: a resumed run writes into its own folder",
+        )
+    else:
+        require(
+            not run.has_checkpoint(),
+            "hydra.run.dir",
+            str(run.root),
+            "a folder holding no training run (continue that one with resume=<folder>)",
+        )
+    schema.validate(config)
+    return config
 
 
 if __name__ == "__main__":
