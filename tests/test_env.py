@@ -403,3 +403,77 @@ def test_running_state_restores_every_agent_exactly():
     assert not again["done"].any()
     # the next full reset draws new agents again
     assert not torch.equal(fresh.reset()["position"], again["position"])
+
+
+# ------------------------------------------------------------------ random origins and goals
+RIGHT_HALF, LEFT_HALF = (1.0, 0.0, 2.0, 1.0), (0.0, 0.0, 1.0, 1.0)
+
+
+def inside_box(points, box):
+    x0, y0, x1, y1 = box
+    x, y = points.unbind(-1)
+    return (x >= x0) & (x <= x1) & (y >= y0) & (y <= y1)
+
+
+def test_random_pairs_are_drawn_inside_their_boxes_at_every_release():
+    env = make_env(DoubleGyre(), n=500, start_box=RIGHT_HALF, goal_box=LEFT_HALF)
+    td = env.reset()
+    assert inside_box(td["position"], RIGHT_HALF).all()
+    assert inside_box(td["goal"], LEFT_HALF).all()
+    # spread over the boxes, not one point: each coordinate's spread is that of U[0, 1]
+    assert (td["position"].std(0) > 0.25).all() and (td["goal"].std(0) > 0.25).all()
+    again = env.reset()
+    assert not torch.equal(again["goal"], td["goal"])  # drawn anew at each release
+
+
+def test_random_pairs_leave_the_draws_of_the_default_task_unchanged():
+    """The boxes' draws come after the others: the exploring starts (position and time) of an
+    env with boxes are those of the same seed without them."""
+    task = dict(random_start_fraction=0.5, random_start_time=0.5)
+    plain = make_env(DoubleGyre(), n=256, **task).reset()
+    boxed = make_env(DoubleGyre(), n=256, start_box=RIGHT_HALF, goal_box=LEFT_HALF, **task)
+    boxed = boxed.reset()
+    assert torch.equal(plain["released_at_start"], boxed["released_at_start"])
+    exploring = ~plain["released_at_start"].squeeze(-1)
+    assert exploring.any()
+    assert torch.equal(plain["position"][exploring], boxed["position"][exploring])
+    assert torch.equal(plain["time"], boxed["time"])
+    assert (plain["goal"] == torch.tensor([0.25, 0.8])).all()  # the task's goal, per agent
+
+
+def test_each_agent_observes_and_is_rewarded_for_its_own_goal():
+    """Two agents at rest in still fluid, each 0.01 from its own goal: both arrive."""
+    env = make_env(n=2, start_box=RIGHT_HALF, goal_box=LEFT_HALF, observe_goal=True)
+    td = env.reset()
+    goal = td["goal"]
+    td["position"] = goal + torch.tensor([0.01, 0.0])
+    td["action"] = torch.zeros(2, 2)
+    out = env.step(td)["next"]
+    assert (out["outcome"] == ARRIVED).all()
+    torch.testing.assert_close(out["observation"][:, 5:7], (goal - out["position"]) / env.domain)
+    torch.testing.assert_close(out["goal"], goal)
+
+
+def test_a_partial_reset_draws_new_pairs_only_for_the_released_agents():
+    env = make_env(DoubleGyre(), n=4, start_box=RIGHT_HALF, goal_box=LEFT_HALF)
+    td = env.reset()
+    before = td.clone()  # reset(td) writes into td
+    td["_reset"] = torch.tensor([[True], [False], [True], [False]])
+    again = env.reset(td)
+    kept, released = torch.tensor([1, 3]), torch.tensor([0, 2])
+    torch.testing.assert_close(again["goal"][kept], before["goal"][kept])
+    torch.testing.assert_close(again["position"][kept], before["position"][kept])
+    assert (again["goal"][released] != before["goal"][released]).all()
+    assert inside_box(again["goal"], LEFT_HALF).all()
+
+
+def test_fixed_release_pairs_are_used_as_given_at_every_release():
+    starts = torch.tensor([[1.5, 0.5], [1.9, 0.1]])
+    goals = torch.tensor([[0.2, 0.2], [0.8, 0.9]])
+    env = MigrationEnv(
+        DoubleGyre(), TaskParams(goal_box=LEFT_HALF), num_agents=2, release_pairs=(starts, goals)
+    )
+    for _ in range(2):
+        td = env.reset()
+        torch.testing.assert_close(td["position"], starts)
+        torch.testing.assert_close(td["goal"], goals)

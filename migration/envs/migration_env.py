@@ -32,6 +32,7 @@ STATE_KEYS = (
     "episode_return",
     "released_at_start",
     "flow_time_offset",
+    "goal",
     "outcome",
 )
 OUTCOME_NAMES = {RUNNING: "running", ARRIVED: "arrived", LEFT_DOMAIN: "left", TIMED_OUT: "timeout"}
@@ -59,6 +60,11 @@ class TaskParams:
     # at different offsets meet different realisations of a non-periodic (recorded) flow, while
     # their own clock t, which t_max and the observation use, starts as usual.
     release_time_span: float = 0.0
+    # Random origins and destinations: boxes [x0, y0, x1, y1]; each release draws its start
+    # uniformly from start_box (in place of `start`) and its goal from goal_box (in place of
+    # `goal`). None keeps the fixed points and draws nothing more (the same random stream).
+    start_box: tuple[float, float, float, float] | None = None
+    goal_box: tuple[float, float, float, float] | None = None
 
     @property
     def e_max(self) -> float:
@@ -81,8 +87,10 @@ class MigrationEnv(EnvBase):
     - ``fluid_velocity``, ``propel_velocity`` ``[N, 2]``: at the agent, for the last step.
     - ``E_propel``, ``E_total`` ``[N, 1]``: integrals of ``1/2|u_propel|^2`` and ``1/2|u_agent|^2``.
     - ``episode_return`` ``[N, 1]``: the sum of rewards since the agent's release.
-    - ``released_at_start`` bool ``[N, 1]``: the episode began at ``task.start`` (not a random
-      release point).
+    - ``released_at_start`` bool ``[N, 1]``: the episode began at its start (``task.start``, or
+      its draw from ``task.start_box``), not at a random release point.
+    - ``goal`` ``[N, 2]``: each agent's destination (``task.goal``, or its draw from
+      ``task.goal_box`` at its release).
     - ``flow_time_offset`` ``[N, 1]``: the flow is read at ``flow_time_offset + time``; drawn at
       each release from ``U[0, task.release_time_span)``, or the fixed ``release_offsets``.
     - ``outcome`` int64 ``[N, 1]``: RUNNING, ARRIVED, LEFT_DOMAIN or TIMED_OUT.
@@ -100,9 +108,12 @@ class MigrationEnv(EnvBase):
         device: str | torch.device = "cpu",
         seed: int | None = None,
         release_offsets: torch.Tensor | None = None,
+        release_pairs: tuple[torch.Tensor, torch.Tensor] | None = None,
     ):
         """``release_offsets`` ``[N]``: fixed flow-time offsets of the N agents' releases (for
-        evaluation at chosen times of a recorded flow) instead of draws over the span."""
+        evaluation at chosen times of a recorded flow) instead of draws over the span.
+        ``release_pairs``: fixed starts and goals ``[N, 2]`` of the N agents (for evaluation on
+        held-out origin-destination pairs) instead of the task's points or boxes."""
         super().__init__(device=device, batch_size=torch.Size([num_agents]))
         self.flow = flow.to(self.device)
         self.task = task
@@ -120,6 +131,9 @@ class MigrationEnv(EnvBase):
         self.release_offsets = (
             None if release_offsets is None else release_offsets.reshape(-1, 1).to(self.device)
         )  # [N, 1]
+        self.release_pairs = (
+            None if release_pairs is None else tuple(p.to(self.device) for p in release_pairs)
+        )  # ([N, 2], [N, 2])
         self._make_specs()
         self.generator = torch.Generator(device=self.device)
         self.set_seed(0 if seed is None else seed)
@@ -145,6 +159,7 @@ class MigrationEnv(EnvBase):
             episode_return=scalar.clone(),
             released_at_start=Unbounded(shape=(*n, 1), dtype=torch.bool, device=self.device),
             flow_time_offset=scalar.clone(),
+            goal=vec2.clone(),
             outcome=Unbounded(shape=(*n, 1), dtype=torch.int64, device=self.device),
             shape=n,
             device=self.device,
@@ -161,17 +176,23 @@ class MigrationEnv(EnvBase):
 
     # ----------------------------------------------------------------------------- physics
     def _observe(
-        self, pos: torch.Tensor, t: torch.Tensor, u_fluid: torch.Tensor, flow_t: torch.Tensor
+        self,
+        pos: torch.Tensor,
+        t: torch.Tensor,
+        u_fluid: torch.Tensor,
+        flow_t: torch.Tensor,
+        goal: torch.Tensor,
     ) -> torch.Tensor:
         """Normalised observation ``[N, D]`` from position ``[N, 2]``, time ``[N, 1]``, u_fluid
-        ``[N, 2]`` and the flow's time ``[N, 1]`` (``flow_time_offset + time``)."""
+        ``[N, 2]``, the flow's time ``[N, 1]`` (``flow_time_offset + time``) and the goal
+        ``[N, 2]``."""
         parts = [
             2.0 * pos / self.domain - 1.0,
             u_fluid / self.flow.max_speed,
             2.0 * t / self.task.t_max - 1.0,
         ]
         if self.task.observe_goal:
-            parts.append((self.goal - pos) / self.domain)
+            parts.append((goal - pos) / self.domain)
         if self.phase_period is not None:
             phase = (2 * math.pi / self.phase_period) * flow_t  # of the flow read, not the clock
             parts.extend([torch.cos(phase), torch.sin(phase)])
@@ -181,12 +202,13 @@ class MigrationEnv(EnvBase):
 
     def _release_points(self) -> tuple[torch.Tensor, ...]:
         """Release positions ``[N, 2]``, times ``[N, 1]``, whether each is the task's start
-        (at t = 0) rather than a random point and time ``[N, 1]``, and flow-time offsets
-        ``[N, 1]``."""
+        (at t = 0) rather than a random point and time ``[N, 1]``, flow-time offsets ``[N, 1]``
+        and goals ``[N, 2]``."""
         n = self.num_agents
         draw = torch.rand(n, 4, generator=self.generator, device=self.device)
         at_start = draw[:, :1] >= self.task.random_start_fraction
-        pos = torch.where(at_start, self.start, draw[:, 1:3] * self.domain)
+        start, goal = self._release_pairs()  # drawn after the draws above: their stream is kept
+        pos = torch.where(at_start, start, draw[:, 1:3] * self.domain)
         latest = self.task.random_start_time * self.task.t_max
         t = torch.where(at_start, 0.0, draw[:, 3:] * latest)
         if self.release_offsets is not None:
@@ -196,7 +218,26 @@ class MigrationEnv(EnvBase):
             offset = span * torch.rand(n, 1, generator=self.generator, device=self.device)
         else:
             offset = torch.zeros_like(t)
-        return pos, t, at_start, offset
+        return pos, t, at_start, offset, goal
+
+    def _release_pairs(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Starts and goals ``[N, 2]`` of a release: the fixed ``release_pairs``, else draws
+        from the task's boxes where it has them, else the task's start and goal."""
+        if self.release_pairs is not None:
+            return self.release_pairs
+        return self._point_in(self.task.start_box, self.start), self._point_in(
+            self.task.goal_box, self.goal
+        )
+
+    def _point_in(self, box: tuple[float, ...] | None, fixed: torch.Tensor) -> torch.Tensor:
+        """N points ``[N, 2]`` uniform in ``box`` ``[x0, y0, x1, y1]``; ``fixed`` ``[2]`` for
+        each where there is no box (then nothing is drawn)."""
+        n = self.num_agents
+        if box is None:
+            return fixed.expand(n, 2)
+        low, high = fixed.new_tensor(box[:2]), fixed.new_tensor(box[2:])  # [2], [2]
+        u = torch.rand(n, 2, generator=self.generator, device=self.device)
+        return low + u * (high - low)
 
     # ----------------------------------------------------------------------------- state
     def running_state(self) -> TensorDictBase:
@@ -213,6 +254,8 @@ class MigrationEnv(EnvBase):
         state = state.to(self.device).clone()
         if "flow_time_offset" not in state.keys():  # noqa: SIM118 (a checkpoint from before)
             state["flow_time_offset"] = torch.zeros_like(state["time"])
+        if "goal" not in state.keys():  # noqa: SIM118 (a checkpoint from before)
+            state["goal"] = self.goal.expand(*state.batch_size, 2).clone()
         self._restore = state
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -240,11 +283,11 @@ class MigrationEnv(EnvBase):
     def release_state(self) -> dict[str, torch.Tensor]:
         """Newly released agents, all N of them, as plain tensors: the entries of
         :data:`STATE_KEYS` and the ``done``, ``terminated``, ``truncated`` flags (all False)."""
-        pos, t, at_start, offset = self._release_points()
+        pos, t, at_start, offset, goal = self._release_points()
         u_fluid = self.flow.velocity(pos, (offset + t).squeeze(-1))
         zeros1 = torch.zeros_like(t)
         return dict(
-            observation=self._observe(pos, t, u_fluid, offset + t),
+            observation=self._observe(pos, t, u_fluid, offset + t, goal),
             position=pos,
             time=t,
             fluid_velocity=u_fluid,
@@ -254,6 +297,7 @@ class MigrationEnv(EnvBase):
             episode_return=zeros1.clone(),
             released_at_start=at_start,
             flow_time_offset=offset,
+            goal=goal.clone(),
             outcome=torch.full_like(t, RUNNING, dtype=torch.int64),
             done=torch.zeros_like(at_start),
             terminated=torch.zeros_like(at_start),
@@ -290,6 +334,7 @@ class MigrationEnv(EnvBase):
         task = self.task
         pos, t = state["position"], state["time"]  # [N, 2], [N, 1]
         offset = state["flow_time_offset"]  # [N, 1]
+        goal = state["goal"]  # [N, 2]
         u_fluid = self.flow.velocity(pos, (offset + t).squeeze(-1))  # [N, 2]
         u_propel = task.propel_max * action.clamp(-1.0, 1.0)  # [N, 2]
         u_agent = u_fluid + u_propel
@@ -297,12 +342,12 @@ class MigrationEnv(EnvBase):
         new_t = t + task.dt
         e = 0.5 * u_propel.square().sum(-1, keepdim=True)  # [N, 1]
 
-        reward, outcome = self.reward(pos, new_pos, new_t, u_propel, u_fluid)
+        reward, outcome = self.reward(pos, new_pos, new_t, u_propel, u_fluid, goal)
         terminated = (outcome == ARRIVED) | (outcome == LEFT_DOMAIN)
         truncated = outcome == TIMED_OUT
         new_u_fluid = self.flow.velocity(new_pos, (offset + new_t).squeeze(-1))
         return dict(
-            observation=self._observe(new_pos, new_t, new_u_fluid, offset + new_t),
+            observation=self._observe(new_pos, new_t, new_u_fluid, offset + new_t, goal),
             position=new_pos,
             time=new_t,
             fluid_velocity=u_fluid,
@@ -312,6 +357,7 @@ class MigrationEnv(EnvBase):
             episode_return=state["episode_return"] + reward,
             released_at_start=state["released_at_start"],
             flow_time_offset=offset,
+            goal=goal,
             outcome=outcome,
             reward=reward,
             done=terminated | truncated,
@@ -326,6 +372,7 @@ class MigrationEnv(EnvBase):
         new_t: torch.Tensor,
         u_propel: torch.Tensor,
         u_fluid: torch.Tensor,
+        goal: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Reward ``r = r_s + r_e + r_h`` (eqs. 2-5) and outcome of one step, both ``[N, 1]``.
 
@@ -333,12 +380,14 @@ class MigrationEnv(EnvBase):
             pos, new_pos: positions before and after the step, ``[N, 2]``.
             new_t: time after the step, ``[N, 1]``.
             u_propel, u_fluid: propulsion and fluid velocity during the step, ``[N, 2]``.
+            goal: each agent's goal ``[N, 2]`` (default: the task's goal).
         """
         task = self.task
         e_basic = e_max = task.e_max
         e = 0.5 * u_propel.square().sum(-1, keepdim=True)  # [N, 1]
-        dist = (pos - self.goal).norm(dim=-1, keepdim=True)
-        new_dist = (new_pos - self.goal).norm(dim=-1, keepdim=True)
+        goal = self.goal if goal is None else goal
+        dist = (pos - goal).norm(dim=-1, keepdim=True)
+        new_dist = (new_pos - goal).norm(dim=-1, keepdim=True)
         left = ~self.flow.inside(new_pos).unsqueeze(-1)
         arrived = ~left & (new_dist < task.arrival_radius)
         timed_out = ~left & ~arrived & (new_t >= task.t_max - 1e-3 * task.dt)
