@@ -150,8 +150,7 @@ class RunFolder:
 
     def remove_if_unused(self) -> None:
         """Remove the folder if it holds nothing but Hydra's ``.hydra/`` (a refused start)."""
-        if self.root.is_dir() and {p.name for p in self.root.iterdir()} <= {".hydra"}:
-            shutil.rmtree(self.root, ignore_errors=True)
+        remove_if_unused(self.root, {".hydra"})
 
     def has_checkpoint(self) -> bool:
         return self.last.is_file()
@@ -190,6 +189,13 @@ def cut_tensorboard_events(path: Path, up_to_step: int) -> None:
 def _records_size(events: list) -> int:
     """Bytes of ``events`` as TFRecords: a length (8), its CRC (4), the data, its CRC (4)."""
     return sum(16 + e.ByteSize() for e in events)
+
+
+def remove_if_unused(folder: Path, hydra_files: set[str]) -> None:
+    """Remove a Hydra output folder of a refused start: one holding nothing but the files
+    Hydra wrote before the start was refused (``hydra_files``, names in the folder)."""
+    if folder.is_dir() and {p.name for p in folder.iterdir()} <= hydra_files:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def final_checkpoint(stop_when_solved: bool, solved: bool) -> str:

@@ -31,8 +31,11 @@ from migration.flows.lbm import (
     RayleighBenardConfig,
     RayleighBenardSolver,
     SimulationDiverged,
+    validate,
 )
+from migration.flows.lbm.guards import check_resolution
 from migration.flows.lbm.observables import snapshot_figure
+from migration.run_folder import remove_if_unused
 
 AVERAGED = (
     "nusselt_hot",
@@ -136,6 +139,13 @@ def _csv(samples: list[dict]) -> str:
 def main(config: DictConfig) -> None:
     cfg: RayleighBenardConfig = OmegaConf.to_object(config.flow)
     out_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        validate(cfg)  # before any work: a refused run leaves no folder
+        check_resolution(cfg)
+    except ConfigError as error:
+        remove_if_unused(out_dir, {".hydra", f"{HydraConfig.get().job.name}.log"})
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)
     try:
         summary = run(cfg, out_dir)
     except (ConfigError, SimulationDiverged) as error:

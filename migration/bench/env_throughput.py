@@ -26,6 +26,7 @@ from collections.abc import Callable
 import torch
 from torchrl.collectors import Collector
 
+from migration.bench.arguments import positive_int, positive_ints
 from migration.bench.records import Record, report
 from migration.envs import MigrationEnv, TaskParams
 from migration.flows.double_gyre import DoubleGyre
@@ -115,9 +116,13 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.bench env", description=__doc__)
     parser.add_argument("--json", help="write the records to this file")
     parser.add_argument("--quick", action="store_true", help="two small N, a few steps")
-    parser.add_argument("--agents", default="1,64,1024,4096,16384", help="numbers of agents N")
-    parser.add_argument("--rounds", type=int, default=7, help="interleaved rounds per figure")
-    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument(
+        "--agents", type=positive_ints, default="1,64,1024,4096,16384", help="numbers of agents N"
+    )
+    parser.add_argument(
+        "--rounds", type=positive_int, default=7, help="interleaved rounds per figure"
+    )
+    parser.add_argument("--threads", type=positive_int, default=1, help="torch intra-op threads")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     agents, rounds, steps = [int(n) for n in args.agents.split(",")], args.rounds, None

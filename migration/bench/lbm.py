@@ -25,6 +25,7 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
+from migration.bench.arguments import positive_int, torch_device
 from migration.bench.records import Record, report
 from migration.flows.lbm.layout import PaddedLayout
 from migration.flows.lbm.solver import DTYPES
@@ -135,12 +136,14 @@ def _sync(device: torch.device) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.bench lbm", description=__doc__)
     parser.add_argument("--json", help="write the records to this file")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
-    parser.add_argument("--nx", type=int, default=512)
-    parser.add_argument("--ny", type=int, default=256)
-    parser.add_argument("--steps", type=int, default=400)
+    parser.add_argument(
+        "--threads", type=positive_int, default=None, help="torch threads (default: all)"
+    )
+    parser.add_argument("--nx", type=positive_int, default=512)
+    parser.add_argument("--ny", type=positive_int, default=256)
+    parser.add_argument("--steps", type=positive_int, default=400)
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="float32")
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--device", type=torch_device, default="cpu")
     parser.add_argument("--no-eager", action="store_true", help="skip the eager step")
     parser.add_argument(
         "--quick", action="store_true", help="a 64 x 32 lattice, the eager step only (seconds)"

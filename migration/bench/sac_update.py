@@ -40,6 +40,7 @@ from migration.agents.sac import (
     make_qvalue,
     make_update,
 )
+from migration.bench.arguments import positive_int, positive_ints
 from migration.bench.records import Record, report
 
 OBSERVATION_SIZE, ACTION_SIZE = 7, 2  # the double gyre's observation with the goal vector
@@ -157,12 +158,22 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.bench sac", description=__doc__)
     parser.add_argument("--json", help="write the records to this file")
     parser.add_argument("--quick", action="store_true", help="tiny networks, a few updates")
-    parser.add_argument("--widths", default="64,256", help="hidden layer widths (2 layers)")
-    parser.add_argument("--batches", default="256,1024", help="replay batch sizes")
-    parser.add_argument("--threads", default="1,2", help="torch intra-op thread counts")
+    parser.add_argument(
+        "--widths", type=positive_ints, default="64,256", help="hidden layer widths (2 layers)"
+    )
+    parser.add_argument(
+        "--batches", type=positive_ints, default="256,1024", help="replay batch sizes"
+    )
+    parser.add_argument(
+        "--threads", type=positive_ints, default="1,2", help="torch intra-op thread counts"
+    )
     parser.add_argument("--modes", default=",".join(MODES), help=f"some of {MODES}")
-    parser.add_argument("--rounds", type=int, default=7, help="interleaved rounds per figure")
-    parser.add_argument("--updates", type=int, default=20, help="updates per mode and round")
+    parser.add_argument(
+        "--rounds", type=positive_int, default=7, help="interleaved rounds per figure"
+    )
+    parser.add_argument(
+        "--updates", type=positive_int, default=20, help="updates per mode and round"
+    )
     args = parser.parse_args(argv)
     if args.quick:
         args.widths, args.batches, args.threads = "16", "32", "1"

@@ -29,6 +29,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from migration.bench.arguments import positive_seconds, seeds
 from migration.bench.records import Record, report
 
 PHASES = ("collect", "update", "eval", "checkpoint", "log")
@@ -164,8 +165,12 @@ def summary_records(results: list[dict[str, Any]]) -> list[Record]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.bench train", description=__doc__)
     parser.add_argument("--json", help="write the records to this file")
-    parser.add_argument("--seeds", default="0", help="seeds, e.g. 0-4 or 0,2,3 (default 0)")
-    parser.add_argument("--budget", type=float, default=1800, help="give up a seed after s")
+    parser.add_argument(
+        "--seeds", type=seeds, default="0", help="seeds, e.g. 0-4 or 0,2,3 (default 0)"
+    )
+    parser.add_argument(
+        "--budget", type=positive_seconds, default=1800, help="give up a seed after s"
+    )
     parser.add_argument("--quick", action="store_true", help="a tiny training per seed")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides for migration.train")
     args = parser.parse_args(argv)

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
+
+import torch
 
 from migration.checks import ConfigError, require, require_finite
 
@@ -12,6 +15,11 @@ __all__ = ["ConfigError", "RayleighBenardConfig", "validate"]
 MIN_RESOLUTION = 8  # nodes across H: below this the walls' boundary layers cannot exist
 MAX_MACH = 0.3  # free-fall velocity over c_s: beyond, compressibility errors grow as Ma^2
 MIN_BOUNDARY_LAYER_NODES = 3.0  # nodes across the thermal boundary layer delta = H / (2 Nu)
+MAX_SAMPLES = 1_000_000  # samples of the observables kept in memory over a run
+MAX_SEED = 2**63 - 1  # torch.Generator.manual_seed takes a 64-bit integer
+# Planes of a lattice node held at once: 9 + 5 populations, twice (the step writes a second
+# set), and as many again while the initial state is built.
+PLANES_HELD = 3 * (9 + 5)
 
 
 @dataclass
@@ -85,3 +93,52 @@ def validate(cfg: RayleighBenardConfig) -> None:
     ]
     for field, ok, allowed in checks:
         require(ok, f"flow.{field}", getattr(cfg, field), allowed)
+    nx = cfg.shape[1]
+    require(
+        nx >= MIN_RESOLUTION,
+        "flow.aspect_ratio",
+        cfg.aspect_ratio,
+        f"a cell of >= {MIN_RESOLUTION} nodes across L (aspect_ratio x resolution = {nx})",
+    )
+    samples = cfg.duration / cfg.sample_every
+    require(
+        samples <= MAX_SAMPLES,
+        "flow.sample_every",
+        cfg.sample_every,
+        f">= duration / {MAX_SAMPLES:.0e} = {cfg.duration / MAX_SAMPLES:.3g} free-fall times",
+    )
+    require(0 <= cfg.seed <= MAX_SEED, "flow.seed", cfg.seed, "0 <= seed <= 2**63 - 1")
+    check_device(cfg.device)
+    need, have = lattice_bytes(cfg), memory_bytes(cfg.device)
+    require(
+        need <= 0.8 * have,
+        "flow.resolution",
+        cfg.resolution,
+        f"a lattice that fits in memory: {need / 2**30:.3g} GiB asked, {have / 2**30:.3g} GiB here",
+    )
+
+
+def check_device(device: str) -> None:
+    """``cpu``, or ``cuda[:N]`` where this torch has CUDA and that device."""
+    require(
+        device == "cpu" or device.startswith("cuda"), "flow.device", device, "'cpu' or 'cuda[:N]'"
+    )
+    if device.startswith("cuda"):
+        require(torch.cuda.is_available(), "flow.device", device, "'cpu': this torch has no CUDA")
+        index = torch.device(device).index or 0
+        count = torch.cuda.device_count()
+        require(index < count, "flow.device", device, f"one of the {count} CUDA devices here")
+
+
+def lattice_bytes(cfg: RayleighBenardConfig) -> int:
+    """Bytes of the populations of the lattice (:data:`PLANES_HELD` planes of its nodes)."""
+    ny, nx = cfg.shape
+    itemsize = 4 if cfg.dtype == "float32" else 8
+    return PLANES_HELD * (ny + 2) * (nx + 2) * itemsize
+
+
+def memory_bytes(device: str) -> int:
+    """The memory of ``device``: the machine's for ``cpu``, the GPU's for ``cuda[:N]``."""
+    if device.startswith("cuda"):
+        return torch.cuda.get_device_properties(torch.device(device)).total_memory
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
