@@ -25,8 +25,11 @@ def make_flow(flow_cfg: Any) -> Flow:
 def task_params(env_cfg: schema.EnvConfig, **overrides: Any) -> TaskParams:
     """The environment's task from the ``env`` config node (``num_agents`` aside)."""
     values = {f.name: getattr(env_cfg, f.name) for f in fields(TaskParams)}
-    values.update(start=tuple(env_cfg.start), goal=tuple(env_cfg.goal), **overrides)
-    return TaskParams(**values)
+    values.update(start=tuple(env_cfg.start), goal=tuple(env_cfg.goal))
+    for name in ("start_box", "goal_box"):
+        box = getattr(env_cfg, name)
+        values[name] = None if box is None else tuple(box)
+    return TaskParams(**{**values, **overrides})
 
 
 def make_env(cfg: schema.TrainConfig, flow: Flow) -> MigrationEnv:
@@ -38,27 +41,76 @@ def make_env(cfg: schema.TrainConfig, flow: Flow) -> MigrationEnv:
 
 def make_eval_env(cfg: schema.TrainConfig, flow: Flow) -> MigrationEnv:
     """One agent per evaluation episode, all released at the task's start, each at its own
-    release time of the flow (:func:`evaluation_release_times`)."""
+    release time of the flow (:func:`evaluation_release_times`); a task with random origins
+    and destinations (``env.start_box``, ``env.goal_box``) releases each at its own pair of
+    :func:`evaluation_pairs` with the seed ``eval.pairs_seed + 1``."""
+    count = cfg.eval.episodes
+    has_boxes = cfg.env.start_box is not None or cfg.env.goal_box is not None
+    pairs = evaluation_pairs(cfg, flow, count, cfg.eval.pairs_seed + 1) if has_boxes else None
+    return _evaluation_env(cfg, flow, count, pairs)
+
+
+def make_pairs_eval_env(cfg: schema.TrainConfig, flow: Flow) -> MigrationEnv:
+    """One agent per held-out origin-destination pair (``eval.pairs`` of them, drawn by
+    :func:`evaluation_pairs` with the seed ``eval.pairs_seed``)."""
+    count = cfg.eval.pairs
+    pairs = evaluation_pairs(cfg, flow, count, cfg.eval.pairs_seed)
+    return _evaluation_env(cfg, flow, count, pairs)
+
+
+def _evaluation_env(
+    cfg: schema.TrainConfig,
+    flow: Flow,
+    count: int,
+    pairs: tuple[torch.Tensor, torch.Tensor] | None,
+) -> MigrationEnv:
     task = task_params(cfg.env, random_start_fraction=0.0, release_time_span=0.0)
     return MigrationEnv(
         flow,
         task,
-        num_agents=cfg.eval.episodes,
+        num_agents=count,
         device=cfg.device,
         seed=cfg.seed,
-        release_offsets=evaluation_release_times(cfg, flow),
+        release_offsets=evaluation_release_times(cfg, flow, count),
+        release_pairs=pairs,
     )
 
 
-def evaluation_release_times(cfg: schema.TrainConfig, flow: Flow) -> torch.Tensor:
-    """Flow-time offsets ``[K]`` of the K = ``eval.episodes`` evaluation releases.
+def pair_boxes(cfg: schema.TrainConfig, flow: Flow) -> tuple[list[float], list[float]]:
+    """The boxes ``[x0, y0, x1, y1]`` of origins and destinations: ``env.start_box`` and
+    ``env.goal_box``, else the right and the left half of the domain (the paper's)."""
+    length, height = flow.length, flow.height
+    start_box = cfg.env.start_box or [length / 2, 0.0, length, height]
+    goal_box = cfg.env.goal_box or [0.0, 0.0, length / 2, height]
+    return list(start_box), list(goal_box)
+
+
+def evaluation_pairs(
+    cfg: schema.TrainConfig, flow: Flow, count: int, seed: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``count`` fixed origin-destination pairs, starts and goals ``[count, 2]``, uniform in
+    :func:`pair_boxes`, from a generator of their own seeded with ``seed``: the same pairs for
+    every run and training seed, and apart from the draws of training."""
+    generator = torch.Generator().manual_seed(seed)
+    points = []
+    for box in pair_boxes(cfg, flow):
+        low, high = torch.tensor(box[:2]), torch.tensor(box[2:])  # [2], [2]
+        points.append(low + torch.rand(count, 2, generator=generator) * (high - low))
+    return points[0], points[1]
+
+
+def evaluation_release_times(
+    cfg: schema.TrainConfig, flow: Flow, count: int | None = None
+) -> torch.Tensor:
+    """Flow-time offsets ``[K]`` of the K = ``count`` (default ``eval.episodes``) evaluation
+    releases.
 
     In a flow of finite duration (a recording) they are spread evenly over the part that
     training does not release into, ``[env.release_time_span, duration - t_max]``, where the
     recording is long enough for that, else over all of ``[0, duration - t_max]``; in other flows
     every release is at flow time 0.
     """
-    count = cfg.eval.episodes
+    count = cfg.eval.episodes if count is None else count
     duration = getattr(flow, "duration", None)
     if duration is None:
         return torch.zeros(count)

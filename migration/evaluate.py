@@ -4,25 +4,41 @@
 (``checkpoints/solved.pt`` when it stopped at the bar, else ``best.pt``) and writes
 ``eval/metrics.json`` and the flow's figures into ``<run dir>/eval``; ``--checkpoint last.pt``
 (or another) writes into ``<run dir>/eval-last`` instead, so no evaluation overwrites another.
+
+``python -m migration.evaluate <run dir> flow.A=0.12`` evaluates the policy in a flow it was not
+trained in (any ``flow.*`` field but ``flow.name``; ``eval.*`` fields too, e.g. ``eval.pairs=100``)
+into ``<run dir>/eval-flow.A=0.12``; its metrics record ``evaluated_in`` and ``trained_flow``.
+
+A run with ``eval.pairs`` > 0 is evaluated over that many held-out origin-destination pairs
+(:func:`evaluate_pairs`): the metrics, ``pairs.csv`` (a row per pair) and Fig-traj_and_ecompare.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import io
 import math
 import statistics
 import sys
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from hydra.core.override_parser.types import OverrideType
+from hydra.errors import HydraException
+from omegaconf import OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from migration import build
+from migration import build, plots, schema
 from migration.agents.naive import naive_trajectory, trajectory_energies
-from migration.atomic import write_json_atomic
+from migration.atomic import write_json_atomic, write_text_atomic
 from migration.cases import cases
+from migration.checks import ConfigError, require
 from migration.envs import ARRIVED, OUTCOME_NAMES, MigrationEnv
 from migration.flows import Flow
 from migration.run_folder import CHECKPOINTS, RunFolder, RunFolderBusy, read_episodes
@@ -81,8 +97,8 @@ def rollout_smart(env: MigrationEnv, actor) -> list[Trajectory]:
 
     Returns one dict per episode: the trajectory (``time`` ``[K+1]``, ``position`` ``[K+1, 2]``,
     ``fluid_velocity``, ``propel_velocity`` ``[K, 2]``, ``E_propel``, ``E_total`` ``[K+1]``),
-    its ``return``, ``outcome`` name, ``arrived`` flag and ``release_time`` (its flow-time
-    offset).
+    its ``return``, ``outcome`` name, ``arrived`` flag, ``release_time`` (its flow-time
+    offset) and its ``start`` and ``goal`` ``[2]``.
     """
     max_steps = math.ceil(env.task.t_max / env.task.dt - 1e-6)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -110,6 +126,8 @@ def rollout_smart(env: MigrationEnv, actor) -> list[Trajectory]:
                 "arrived": outcome == ARRIVED,
                 "action_finite": bool(torch.isfinite(ep["action"]).all()),
                 "release_time": float(ep["flow_time_offset"][0, 0]),
+                "start": ep["position"][0],
+                "goal": ep["goal"][0],
             }
         )
         episodes.append(trajectory)
@@ -137,21 +155,26 @@ def evaluate_policy(env: MigrationEnv, actor) -> Evaluation:
     """Metrics of a policy (the keys of ``eval/metrics.json``) over the episodes of ``env``.
 
     ``env`` holds one agent per evaluation episode, every one released at ``env.task.start``
-    (each at its own flow time). Energies are compared only where the smart agent arrived:
-    the naive agent is defined by the same arrival time, so an episode that does not arrive
-    has no energy ratio (all energy figures are None when none arrives).
+    (each at its own flow time), or each at its own origin-destination pair. Energies are
+    compared only where the smart agent arrived: the naive agent is defined by the same arrival
+    time, so an episode that does not arrive has no energy ratio (all energy figures are None
+    when none arrives).
     """
     smart = rollout_smart(env, actor)
     if not all(ep["action_finite"] for ep in smart):
         raise FloatingPointError("the policy produced NaN or infinite actions; no metrics written")
     naive = [
         naive_trajectory(
-            env.flow, env.start, env.goal, float(ep["time"][-1]), env.task.dt, ep["release_time"]
+            env.flow,
+            ep["start"],
+            ep["goal"],
+            float(ep["time"][-1]),
+            env.task.dt,
+            ep["release_time"],
         )
         for ep in smart
     ]
     arrived = [i for i, ep in enumerate(smart) if ep["arrived"]]
-    heading = env.goal - env.start  # [2], the reference direction of the angles in eq. 9
 
     def final(trajectories: list[Trajectory], key: str) -> list[float]:
         return [float(trajectories[i][key][-1]) for i in arrived]
@@ -171,8 +194,8 @@ def evaluate_policy(env: MigrationEnv, actor) -> Evaluation:
         "E_total_smart": _mean(final(smart, "E_total")),
         "E_total_naive": _mean(final(naive, "E_total")),
         "angle_correlation": _mean(
-            [
-                angle_correlation(ep["propel_velocity"], ep["fluid_velocity"], heading)
+            [  # angles from each episode's start-to-goal direction [2]
+                angle_correlation(ep["propel_velocity"], ep["fluid_velocity"], heading(ep))
                 for ep in smart
             ]
         ),
@@ -186,8 +209,14 @@ def evaluate_policy(env: MigrationEnv, actor) -> Evaluation:
         "outcomes": [ep["outcome"] for ep in smart],
         "release_times": [ep["release_time"] for ep in smart],
     }
-    start, goal = tuple(env.task.start), tuple(env.task.goal)
+    best = max(smart, key=lambda ep: ep["return"])  # Evaluation.best, drawn with its own points
+    start, goal = tuple(best["start"].tolist()), tuple(best["goal"].tolist())
     return Evaluation(env.flow, start, goal, smart, naive, metrics)
+
+
+def heading(episode: Trajectory) -> torch.Tensor:
+    """The direction ``[2]`` from an episode's start to its goal (the reference of eq. 9)."""
+    return episode["goal"] - episode["start"]
 
 
 def _mean(values: list[float]) -> float | None:
@@ -215,30 +244,184 @@ def is_solved(metrics: dict[str, Any], solved) -> bool:
     )
 
 
-def evaluate_run(run_dir: str | Path, checkpoint: str | None = None) -> dict[str, Any]:
+def evaluate_pairs(env: MigrationEnv, actor) -> Evaluation:
+    """:func:`evaluate_policy` over an ``env`` of one agent per origin-destination pair
+    (:func:`migration.build.make_pairs_eval_env`), with the metrics of the pairs added:
+    ``pairs``, the share where the smart agent spent less than the naive one, the spread of the
+    arrival times and energy ratios."""
+    evaluation = evaluate_policy(env, actor)
+    arrived = [i for i, ep in enumerate(evaluation.smart) if ep["arrived"]]
+    times = [float(evaluation.smart[i]["time"][-1]) for i in arrived]
+    ratios = [energy_ratio(evaluation, i) for i in arrived]
+    evaluation.metrics.update(
+        pairs=len(evaluation.smart),
+        smart_cheaper_share=_mean([float(r < 1) for r in ratios]),
+        arrival_time_median=statistics.median(times) if times else None,
+        arrival_time_quartiles=_quartiles(times),
+        energy_ratio_deciles=_deciles(ratios),
+    )
+    return evaluation
+
+
+def energy_ratio(evaluation: Evaluation, i: int) -> float | None:
+    """E_propel of smart episode ``i`` over its naive twin's; None where it did not arrive."""
+    if not evaluation.smart[i]["arrived"]:
+        return None
+    return float(evaluation.smart[i]["E_propel"][-1] / evaluation.naive[i]["E_propel"][-1])
+
+
+def _deciles(values: list[float]) -> list[float] | None:
+    if len(values) < 2:
+        return None
+    return statistics.quantiles(values, n=10, method="inclusive")
+
+
+PAIR_COLUMNS = (
+    "pair",
+    "start_x",
+    "start_y",
+    "goal_x",
+    "goal_y",
+    "outcome",
+    "arrival_time",
+    "E_propel_smart",
+    "E_propel_naive",
+    "energy_ratio",
+    "return",
+)
+
+
+def pairs_csv(evaluation: Evaluation) -> str:
+    """A row per origin-destination pair (:data:`PAIR_COLUMNS`); the energies and the arrival
+    time are empty where the smart agent did not arrive (no naive twin to compare)."""
+    text = io.StringIO()
+    writer = csv.writer(text)
+    writer.writerow(PAIR_COLUMNS)
+    for i, ep in enumerate(evaluation.smart):
+        arrived = ep["arrived"]
+        writer.writerow(
+            [
+                i,
+                *(f"{float(v):.6g}" for v in (*ep["start"], *ep["goal"])),
+                ep["outcome"],
+                f"{float(ep['time'][-1]):.6g}" if arrived else "",
+                f"{float(ep['E_propel'][-1]):.6g}" if arrived else "",
+                f"{float(evaluation.naive[i]['E_propel'][-1]):.6g}" if arrived else "",
+                f"{energy_ratio(evaluation, i):.6g}" if arrived else "",
+                f"{ep['return']:.6g}",
+            ]
+        )
+    return text.getvalue()
+
+
+# ------------------------------------------------------------------- evaluation in another flow
+EVALUATION_OVERRIDES = ("flow.", "eval.")  # what an evaluation may change of a run's config
+
+
+def parse_overrides(overrides: Sequence[str]) -> dict[str, Any]:
+    """``key=value`` arguments (Hydra's syntax and types) as ``{key: value}``; only ``flow.*``
+    (but ``flow.name``) and ``eval.*`` keys, one value each; a bad one is refused by name."""
+    parser = OverridesParser.create()
+    changes: dict[str, Any] = {}
+    for text in overrides:
+        try:
+            (override,) = parser.parse_overrides([text])
+        except HydraException:
+            raise ConfigError(f"{text!r} is not allowed: an override key=value") from None
+        key = override.key_or_group
+        require(
+            override.type == OverrideType.CHANGE and not override.is_sweep_override(),
+            key,
+            text.split("=", 1)[-1],
+            "one value, as key=value (no +, ~ or sweeps)",
+        )
+        require(
+            key.startswith(EVALUATION_OVERRIDES) and key != "flow.name",
+            key,
+            override.value(),
+            "a flow.* (but flow.name) or eval.* field: the policy keeps its task and agent",
+        )
+        changes[key] = override.value()
+    return changes
+
+
+def overridden_config(cfg: schema.TrainConfig, changes: dict[str, Any]) -> schema.TrainConfig:
+    """``cfg`` with ``changes`` (from :func:`parse_overrides`), type-checked against the schema
+    and range-checked (:func:`migration.schema.validate`)."""
+    node = OmegaConf.structured(cfg)
+    for key, value in changes.items():
+        try:
+            OmegaConf.update(node, key, value, merge=True, force_add=False)
+        except OmegaConfBaseException as error:
+            reason = str(error).splitlines()[0]
+            if "not in struct" in reason or "Key '" in reason:
+                reason = f"not a field of the run's {key.split('.')[0]} config"
+            raise ConfigError(f"{key}={value!r} is not allowed: {reason}") from None
+    config = OmegaConf.to_object(node)
+    schema.validate(config)
+    return config
+
+
+def evaluate_run(
+    run_dir: str | Path, checkpoint: str | None = None, overrides: Sequence[str] = ()
+) -> dict[str, Any]:
     """Evaluate a training run's checkpoint (default: the policy training ended on); write
-    ``metrics.json`` and the flow's figures into its evaluation folder, holding the folder's
-    writer lock (:meth:`RunFolder.writer_lock`)."""
+    ``metrics.json`` and the figures into its evaluation folder, holding the folder's writer
+    lock (:meth:`RunFolder.writer_lock`).
+
+    ``overrides`` (``flow.*``, ``eval.*`` as ``key=value``, checked before any work) evaluate it
+    in another flow or way, into ``eval-<overrides>/`` (``eval-flow.A=0.12/``), recorded in the
+    metrics as ``evaluated_in`` beside the ``trained_flow``. With ``eval.pairs`` > 0 the
+    evaluation is over that many held-out origin-destination pairs (:func:`evaluate_pairs`).
+    """
     run = RunFolder(run_dir)
-    cfg = run.load_config()
+    trained = run.load_config()
+    changes = parse_overrides(overrides)
+    cfg = overridden_config(trained, changes) if changes else trained
     with run.writer_lock():
-        final = run.final_checkpoint(cfg)
+        final = run.final_checkpoint(trained)
         checkpoint = checkpoint or final
-        env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
-        actor = run.load_policy(cfg, env, checkpoint)
-        evaluation = evaluate_policy(env, actor)
-        return write_evaluation(run, cfg, evaluation, run.eval_dir(checkpoint, final), checkpoint)
+        out = run.eval_dir(checkpoint, final)
+        if changes:
+            out = out.with_name("-".join([out.name, *(t.replace(" ", "") for t in overrides)]))
+        flow = build.make_flow(cfg.flow)
+        if cfg.eval.pairs > 0:
+            env = build.make_pairs_eval_env(cfg, flow)
+            evaluation = evaluate_pairs(env, run.load_policy(cfg, env, checkpoint))
+        else:
+            env = build.make_eval_env(cfg, flow)
+            evaluation = evaluate_policy(env, run.load_policy(cfg, env, checkpoint))
+        extra = {"evaluated_in": changes, "trained_flow": asdict(trained.flow)} if changes else {}
+        return write_evaluation(run, cfg, evaluation, out, checkpoint, extra)
 
 
 def write_evaluation(
-    run: RunFolder, cfg, evaluation: Evaluation, out: Path, checkpoint: str | None
+    run: RunFolder,
+    cfg,
+    evaluation: Evaluation,
+    out: Path,
+    checkpoint: str | None,
+    extra: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Write ``out/metrics.json`` (with the flow and the checkpoint evaluated) and, unless
-    ``eval.figures`` is off, the flow's figures into ``out``; return the metrics."""
-    metrics = {"flow": asdict(cfg.flow), **evaluation.metrics, "checkpoint": checkpoint}
+    """Write ``out/metrics.json`` (with the flow and the checkpoint evaluated, and ``extra``)
+    and, unless ``eval.figures`` is off, the flow's figures into ``out``; an evaluation over
+    origin-destination pairs writes ``out/pairs.csv`` and the figures of the pairs instead of
+    the flow's. Return the metrics."""
+    metrics = {"flow": asdict(cfg.flow), **evaluation.metrics, **(extra or {})}
+    metrics["checkpoint"] = checkpoint
     write_json_atomic(run.metrics_json(out), metrics)
+    over_pairs = "pairs" in evaluation.metrics
+    if over_pairs:
+        write_text_atomic(out / "pairs.csv", pairs_csv(evaluation))
+    if not cfg.eval.figures:
+        return metrics
+    if over_pairs:
+        ratios = [energy_ratio(evaluation, i) for i in range(len(evaluation.smart))]
+        plots.save_figures(out, plots.pairs_figures(evaluation.flow, evaluation.smart,
+                                                    evaluation.naive, ratios))  # fmt: skip
+        return metrics
     case = cases()[cfg.flow.name]
-    if cfg.eval.figures and case.figures is not None:
+    if case.figures is not None:
         episodes = read_episodes(run.episodes_csv) if run.episodes_csv.is_file() else None
         case.figures(out, evaluation, episodes)
     return metrics
@@ -248,6 +431,13 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.evaluate", description=__doc__)
     parser.add_argument("run_dir", help="a training run folder (holds .hydra/ and checkpoints/)")
     parser.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="key=value",
+        help="evaluate in another flow or way: flow.* (but flow.name) and eval.* fields, e.g. "
+        "flow.A=0.12 eval.pairs=100; into eval-<overrides>/",
+    )
+    parser.add_argument(
         "--checkpoint",
         choices=CHECKPOINTS,
         help="default: the policy training ended on (solved.pt if it stopped at the bar, "
@@ -255,7 +445,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = parser.parse_args(argv)
     try:
-        metrics = evaluate_run(args.run_dir, args.checkpoint)
+        metrics = evaluate_run(args.run_dir, args.checkpoint, args.overrides)
     except (FileNotFoundError, ValueError, FloatingPointError, RunFolderBusy) as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(1) from None

@@ -206,3 +206,77 @@ def save_figures(out: Path, figures: dict[str, Any], dpi: int = 120) -> list[Pat
         paths.append(savefig_atomic(Path(out) / f"{name}.png", fig, dpi=dpi))
         plt.close(fig)
     return paths
+
+
+# ------------------------------------------------------------------ origin-destination pairs
+def example_pairs(ratios: list[float | None], count: int = 3) -> list[int]:
+    """``count`` typical pairs: of those that arrived, the ones nearest the quartiles and the
+    median of the energy ratio (``ratios``, None where the agent did not arrive), then others."""
+    arrived = sorted((r, i) for i, r in enumerate(ratios) if r is not None)
+    chosen: list[int] = []
+    for q in np.linspace(0.25, 0.75, count) if arrived else []:
+        i = arrived[round(q * (len(arrived) - 1))][1]
+        if i not in chosen:
+            chosen.append(i)
+    chosen += [i for i in range(len(ratios)) if i not in chosen]
+    return chosen[:count]
+
+
+def figure_pairs_examples(
+    flow: Flow, smart: list[Trajectory], naive: list[Trajectory], examples: list[int]
+):
+    """Three origin-destination pairs (Fig-traj_and_ecompare): (a)-(c) the smart trajectory,
+    coloured by |u_agent|, and the naive one over the flow at the release; (d)-(f) the
+    cumulative E_propel of both."""
+    fig, axes = plt.subplots(
+        2, len(examples), figsize=(5 * len(examples), 5.2), squeeze=False, constrained_layout=True
+    )
+    norm = plt.Normalize(0, float(max(s["fluid_velocity"].norm(dim=-1).max() for s in smart)))
+    letters = "abcdefghijkl"
+    for col, i in enumerate(examples):
+        top, bottom = axes[0, col], axes[1, col]
+        _quiver(top, flow, smart[i].get("release_time", 0.0), flow.max_speed).set_alpha(0.35)
+        lines = _speed_line(top, smart[i], norm)
+        pos = naive[i]["position"].numpy()
+        top.plot(pos[:, 0], pos[:, 1], "--", color="tab:gray", lw=1.5, label="naive")
+        _frame(top, flow, smart[i]["start"].tolist(), smart[i]["goal"].tolist(), legend=col == 0)
+        top.set_title(f"({letters[col]}) pair {i}: {smart[i]['outcome']}")
+        for traj, label, color in ((naive[i], "naive", "tab:gray"), (smart[i], "smart", "k")):
+            bottom.plot(traj["time"], traj["E_propel"], label=label, color=color, lw=2)
+        bottom.set_xlabel("t")
+        bottom.set_ylabel("E_propel")
+        bottom.set_title(f"({letters[len(examples) + col]}) pair {i}")
+        bottom.legend()
+    fig.colorbar(lines, ax=axes[0].tolist(), label="|u_agent|", shrink=0.8)
+    return fig
+
+
+def figure_pairs_distribution(smart: list[Trajectory], ratios: list[float | None]):
+    """Over every pair: (a) the energy ratios E_propel smart / naive of the pairs that arrived,
+    (b) their arrival times; the title gives the success rate."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
+    arrived = [r for r in ratios if r is not None]
+    times = [float(ep["time"][-1]) for ep, r in zip(smart, ratios, strict=True) if r is not None]
+    if arrived:
+        axes[0].hist(arrived, bins=20, color="tab:blue")
+        axes[0].axvline(float(np.median(arrived)), color="k", ls="--", label="median")
+        axes[0].axvline(1.0, color="tab:red", ls=":", label="naive")
+        axes[0].legend()
+        axes[1].hist(times, bins=20, color="tab:green")
+    axes[0].set_xlabel("E_propel smart / naive")
+    axes[1].set_xlabel("arrival time")
+    for ax, label in zip(axes, "ab", strict=True):
+        ax.set_ylabel("pairs")
+        ax.set_title(f"({label})")
+    fig.suptitle(f"{len(arrived)} of {len(smart)} pairs arrived")
+    return fig
+
+
+def pairs_figures(
+    flow: Flow, smart: list[Trajectory], naive: list[Trajectory], ratios: list[float | None]
+) -> dict[str, Any]:
+    """The figures of an evaluation over origin-destination pairs, by name."""
+    return {
+        "Fig-traj_and_ecompare": figure_pairs_examples(flow, smart, naive, example_pairs(ratios)),
+        "Fig-pairs-distribution": figure_pairs_distribution(smart, ratios),
+    }

@@ -37,6 +37,9 @@ class EnvConfig(TaskParams):
     random_start_fraction: float = 0.75  # exploring starts; evaluation always uses 0
     random_start_time: float = 0.5  # ... at t ~ U[0, 0.5 t_max): one gyre period at t_max 20
     time_bonus: float = 2.0  # epsilon of eq. 5 (the paper leaves it unstated; README, Choices)
+    # random origins and destinations (TaskParams): [x0, y0, x1, y1], drawn at every release
+    start_box: list[float] | None = None
+    goal_box: list[float] | None = None
 
     def check(self, domain: tuple[float, float], prefix: str = "env") -> None:
         length, height = domain
@@ -57,6 +60,16 @@ class EnvConfig(TaskParams):
             f"{prefix}.goal",
             list(self.goal),
             f"farther than arrival_radius={self.arrival_radius} from start={list(self.start)}",
+        )
+        for name in ("start_box", "goal_box"):
+            box = getattr(self, name)
+            if box is not None:
+                check_box(list(box), domain, f"{prefix}.{name}")
+        require(
+            self.goal_box is None or self.observe_goal,
+            f"{prefix}.observe_goal",
+            self.observe_goal,
+            f"true with {prefix}.goal_box: a policy must see a goal that changes",
         )
         require(self.propel_max > 0, f"{prefix}.propel_max", self.propel_max, "> 0")
         require(self.dt > 0, f"{prefix}.dt", self.dt, "> 0")
@@ -86,6 +99,20 @@ class EnvConfig(TaskParams):
             self.release_time_span,
             ">= 0 (flow time units)",
         )
+
+
+def check_box(box: list[float], domain: tuple[float, float], key: str) -> None:
+    """A box ``[x0, y0, x1, y1]`` with ``x0 < x1``, ``y0 < y1``, inside the domain."""
+    length, height = domain
+    require(len(box) == 4, key, box, "a list [x0, y0, x1, y1]")
+    x0, y0, x1, y1 = box
+    require(x0 < x1 and y0 < y1, key, box, "x0 < x1 and y0 < y1")
+    require(
+        0 <= x0 < x1 <= length and 0 <= y0 < y1 <= height,
+        key,
+        box,
+        f"inside the domain [0, {length}] x [0, {height}]",
+    )
 
 
 # --------------------------------------------------------------------------------- run
@@ -143,11 +170,22 @@ class SolvedConfig:
 class EvalConfig:
     # deterministic rollouts from env.start (the double gyre is deterministic: one is enough); in
     # a recorded flow each is released at its own time of the recording, held out from training
+    # (with env.start_box / goal_box: each at its own origin-destination pair, drawn with the
+    # seed pairs_seed + 1, the same for every run)
     episodes: int = 1
     figures: bool = True
+    # > 0: the final evaluation is over this many held-out origin-destination pairs, drawn with
+    # the seed pairs_seed from env.start_box and env.goal_box (default: the right and left halves
+    # of the domain, as the paper's 100 experiments), into pairs.csv and Fig-traj_and_ecompare
+    pairs: int = 0
+    pairs_seed: int = 0
 
     def check(self, prefix: str = "eval") -> None:
         require(1 <= self.episodes <= 10_000, f"{prefix}.episodes", self.episodes, "1..10000")
+        require(0 <= self.pairs <= 10_000, f"{prefix}.pairs", self.pairs, "0..10000")
+        require(
+            0 <= self.pairs_seed < MAX_SEED, f"{prefix}.pairs_seed", self.pairs_seed, "0..2**63 - 2"
+        )
 
 
 @dataclass
@@ -239,6 +277,12 @@ def validate(cfg: TrainConfig) -> None:
         )
     cfg.train.check()
     cfg.eval.check()
+    require(
+        cfg.eval.pairs == 0 or cfg.env.observe_goal,
+        "eval.pairs",
+        cfg.eval.pairs,
+        "0: the policy does not observe its goal (env.observe_goal false)",
+    )
     cfg.solved.check()
     require(0 <= cfg.seed <= MAX_SEED, "seed", cfg.seed, "0 <= seed <= 2**63 - 1")
     require(
