@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from migration.agents.naive import naive_trajectory
-from migration.evaluate import angle_correlation
+from migration.evaluate import angle_correlation, circular_correlation
 from tests.test_env import UniformFlow
 
 
@@ -108,3 +108,27 @@ def test_a_policy_with_nan_actions_is_reported_not_scored():
             param.fill_(float("nan"))
     with pytest.raises(FloatingPointError, match="NaN"):
         evaluate_policy(env, actor)
+
+
+def _unit(theta: torch.Tensor) -> torch.Tensor:
+    return torch.stack([torch.cos(theta), torch.sin(theta)], -1)
+
+
+def test_circular_correlation_is_one_for_identical_and_minus_one_for_mirrored_angles():
+    gen = torch.Generator().manual_seed(3)
+    theta = 0.9 + 0.8 * torch.randn(300, generator=gen)  # a spread around 0.9 rad, past +-pi
+    assert circular_correlation(0.2 * _unit(theta), _unit(theta)) == pytest.approx(1.0)
+    assert circular_correlation(_unit(-theta), _unit(theta)) == pytest.approx(-1.0)
+
+
+def test_circular_correlation_does_not_depend_on_where_angles_wrap():
+    gen = torch.Generator().manual_seed(4)
+    theta_f = math.pi + 0.4 * torch.randn(500, generator=gen)  # heading left, across the cut
+    theta_p = theta_f + 0.3 * torch.randn(500, generator=gen)  # following it, with scatter
+    c = circular_correlation(_unit(theta_p), _unit(theta_f))
+    assert 0.5 < c < 1.0
+    for turn in (0.7, math.pi / 2, 2.5):
+        rotated = circular_correlation(_unit(theta_p + turn), _unit(theta_f + turn))
+        assert rotated == pytest.approx(c, abs=1e-6)  # float32 angles
+    # Pearson's eq. 9 from +x sees the same motion scattered between -pi and pi
+    assert angle_correlation(_unit(theta_p), _unit(theta_f)) < c - 0.2

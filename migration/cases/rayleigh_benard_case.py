@@ -32,7 +32,7 @@ def figures(out: Path, evaluation, episodes: dict | None) -> list[Path]:
     }
     if episodes is not None:
         failures = [ep for ep in evaluation.smart if not ep["arrived"]][:2]
-        insets = {f"failure ({ep['outcome']})": ep for ep in failures}
+        insets = {f"failure {i + 1} ({ep['outcome']})": ep for i, ep in enumerate(failures)}
         insets[f"best (return {smart['return']:.1f})"] = smart
         drawn["Fig-RB-training"] = plots.figure_training(episodes, insets=insets, flow=flow)
     return plots.save_figures(out, drawn)
