@@ -2,7 +2,10 @@
 still evaluate and resume."""
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -13,7 +16,9 @@ from migration.run_folder import (
     EVALUATION_COLUMNS,
     EvaluationLog,
     RunFolder,
+    cut_tensorboard_events,
     read_evaluations,
+    remove_if_unused,
 )
 from tests.conftest import ROOT, run_module
 
@@ -79,3 +84,126 @@ def test_only_the_run_folder_module_names_the_layout():
         if name in path.read_text()
     ]
     assert not offenders, offenders
+
+
+def test_a_run_folder_from_before_reports_no_energy_without_an_arrival(old_run):
+    """A policy that never arrives has no naive twin to compare with: no energy figure at all,
+    rather than a good-looking ratio."""
+    metrics = evaluate_run(old_run)
+    assert metrics["success_rate"] == 0
+    for key in (
+        "arrival_time",
+        "E_propel_smart",
+        "E_propel_naive",
+        "energy_ratio",
+        "energy_ratio_median",
+        "energy_ratio_quartiles",
+        "E_total_smart",
+        "E_total_naive",
+    ):
+        assert metrics[key] is None, key
+
+
+# ------------------------------------------------------------------------------ one writer
+LOCK_FROM_ANOTHER_PROCESS = """
+import sys
+from migration.run_folder import RunFolder, RunFolderBusy
+try:
+    with RunFolder(sys.argv[1]).writer_lock():
+        print("acquired")
+except RunFolderBusy as error:
+    print(error)
+"""
+
+
+def lock_from_another_process(folder: Path) -> str:
+    result = subprocess.run(
+        [sys.executable, "-c", LOCK_FROM_ANOTHER_PROCESS, str(folder)],
+        cwd=ROOT, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr[-2000:]
+    return result.stdout.strip()
+
+
+def test_the_writer_lock_refuses_another_process_naming_the_holder(tmp_path):
+    run = RunFolder(tmp_path / "run")
+    with run.writer_lock():
+        assert run.pid_file.read_text().strip() == str(os.getpid())
+        with run.writer_lock():  # the holder may take it again (training, then its evaluation)
+            assert run.pid_file.is_file()
+        assert run.pid_file.is_file()
+        refusal = lock_from_another_process(run.root)
+        assert refusal == (
+            f"{run.root} is in use by process {os.getpid()} (a training or an evaluation "
+            "writing into it); wait for it to end or stop it"
+        )
+    assert not run.pid_file.exists()
+    assert lock_from_another_process(run.root) == "acquired"
+
+
+def test_a_stale_pid_file_of_a_killed_holder_does_not_lock_the_folder(tmp_path):
+    run = RunFolder(tmp_path / "run")
+    run.root.mkdir()
+    run.pid_file.write_text("999999\n")  # the holder was killed: the OS released its lock
+    with run.writer_lock():
+        assert run.pid_file.read_text().strip() == str(os.getpid())
+
+
+# ------------------------------------------------------------- leftovers of a killed process
+def write_scalars(folder: Path, steps: range) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(folder))
+    for step in steps:
+        writer.add_scalar("x", float(step), step)
+    writer.close()
+
+
+def scalar_steps(folder: Path) -> list[int]:
+    from tensorboard.backend.event_processing.event_file_loader import LegacyEventFileLoader
+
+    return [
+        event.step
+        for path in sorted(folder.glob("events.out.tfevents.*"))
+        for event in LegacyEventFileLoader(str(path)).Load()
+        if event.HasField("summary")
+    ]
+
+
+def test_discard_beyond_checkpoint_removes_what_a_killed_process_left(tmp_path):
+    run = RunFolder(tmp_path / "run")
+    live, orphan = run.checkpoints / "buffer-100-aaaa", run.checkpoints / "buffer-200-bbbb"
+    for folder in (live, orphan, run.root / "eval"):
+        folder.mkdir(parents=True)
+    leftovers = [run.checkpoints / ".last.pt.x1y2.tmp", run.root / "eval" / ".metrics.json.q.tmp"]
+    for path in leftovers:
+        path.write_bytes(b"half")
+    (live / "meta.json").write_text("{}")
+    write_scalars(run.tensorboard_events, range(0, 300, 10))
+    (events,) = run.tensorboard_events.glob("events.*")
+    with open(events, "ab") as file:
+        file.write(b"\x10\x00\x00")  # a record cut short by the kill
+
+    run.discard_beyond_checkpoint(100, live)
+    assert not any(path.exists() for path in leftovers)
+    assert run.buffer_dirs() == [live] and (live / "meta.json").is_file()
+    assert scalar_steps(run.tensorboard_events) == list(range(0, 101, 10))
+
+
+def test_tensorboard_events_within_the_checkpoint_are_left_as_they_are(tmp_path):
+    write_scalars(tmp_path, range(5))
+    (events,) = tmp_path.glob("events.*")
+    before = events.read_bytes(), events.stat().st_mtime_ns
+    cut_tensorboard_events(events, up_to_step=4)
+    assert (events.read_bytes(), events.stat().st_mtime_ns) == before
+
+
+def test_remove_if_unused_keeps_a_folder_with_work_in_it(tmp_path):
+    refused, used = tmp_path / "refused", tmp_path / "used"
+    for folder in (refused, used):
+        (folder / ".hydra").mkdir(parents=True)
+        (folder / "simulate.log").write_text("")
+    (used / "observables.json").write_text("{}")
+    for folder in (refused, used):
+        remove_if_unused(folder, {".hydra", "simulate.log"})
+    assert not refused.exists() and used.is_dir()
