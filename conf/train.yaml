@@ -10,7 +10,15 @@ seed: 0
 device: cpu
 resume: null  # a run folder: continue it from checkpoints/last.pt
 
+train:
+  # torch threads: MIGRATION_THREADS, which hydra.job.env_set below sets for each job from the
+  # launcher (schema.threads_per_job: the CPUs shared among the jobs running at once), else 2
+  threads: ${oc.decode:${oc.env:MIGRATION_THREADS,2}}
+
 hydra:
+  job:
+    env_set:
+      MIGRATION_THREADS: ${threads_per_job:${hydra.launcher}}
   output_subdir: ${hydra_subdir:${resume}}
   run:
     dir: ${run_dir:${resume},outputs/train/${flow.name}/${now:%Y-%m-%d_%H-%M-%S}}

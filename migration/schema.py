@@ -220,6 +220,22 @@ def run_dir(resume: str | None, fresh: str) -> str:
     return resume
 
 
+def threads_per_job(launcher: DictConfig) -> str:
+    """Torch threads of each training job (``MIGRATION_THREADS`` in conf/train.yaml), from
+    Hydra's launcher so that parallel jobs do not oversubscribe the cores: the CPUs a submitit
+    or Slurm job is given (``cpus_per_task``, else 1), this machine's CPUs shared among the jobs
+    joblib runs at once (``n_jobs``, -1 all CPUs, as joblib counts), else all of them (one job
+    at a time). A string: Hydra sets it as an environment variable of the job."""
+    cpus = len(os.sched_getaffinity(0))
+    if launcher.get("cpus_per_task"):
+        return str(launcher.cpus_per_task)
+    if "submitit" in str(launcher.get("_target_", "")):
+        return "1"
+    jobs = launcher.get("n_jobs") or 1
+    jobs = cpus + 1 + jobs if jobs < 0 else jobs
+    return str(max(cpus // max(jobs, 1), 1))
+
+
 def register() -> None:
     """Put the schemas into Hydra's ConfigStore (the yaml files in conf/ extend them).
 
@@ -227,6 +243,7 @@ def register() -> None:
     """
     # conf/train.yaml: a resumed run writes into its own folder, its Hydra files aside.
     OmegaConf.register_new_resolver("run_dir", run_dir, replace=True)
+    OmegaConf.register_new_resolver("threads_per_job", threads_per_job, replace=True)
     OmegaConf.register_new_resolver(
         "hydra_subdir", lambda resume: ".hydra/resumed" if resume else ".hydra", replace=True
     )

@@ -1,0 +1,27 @@
+# @package _global_
+# Temperature as an observation in the recorded Rayleigh-Benard flow (Sec. IV,
+# Fig-RB-training_withT): the paper's task with and without the fluid temperature at the agent
+# in the observation; three seeds each, 6 jobs:
+#   python -m migration.train -m +experiment=rb_temperature
+#   python -m migration.summarize outputs/multirun/rayleigh_benard/rb_temperature/<date>
+# The recording is produced on first use (python -m migration.record, about 20 minutes on this
+# 2-core CPU); run that first so that parallel jobs do not wait for it one behind the other.
+#
+# Stops on: a fixed budget, train.total_frames (train.stop_when_solved=false), then evaluates
+# best.pt over the 32 held-out release times, the best evaluation return (the paper's choice):
+# the comparison is of training curves and of the policies at equal budgets, and the case's
+# bar (half the releases arriving at a median energy ratio of 1/3) is reported, not stopped on.
+defaults:
+  - override /flow: rayleigh_benard
+
+hydra:
+  sweep:
+    dir: outputs/multirun/${flow.name}/rb_temperature/${now:%Y-%m-%d_%H-%M-%S}
+  sweeper:
+    params:
+      env.observe_temperature: false,true
+      seed: 0,1,2
+
+train:
+  total_frames: 1000000
+  stop_when_solved: false
