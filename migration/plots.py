@@ -280,3 +280,73 @@ def pairs_figures(
         "Fig-traj_and_ecompare": figure_pairs_examples(flow, smart, naive, example_pairs(ratios)),
         "Fig-pairs-distribution": figure_pairs_distribution(smart, ratios),
     }
+
+
+# ------------------------------------------------------------------------------ sweeps
+def figure_trajectory_grid(panels: list[tuple]):
+    """A trajectory per panel ``(title, flow, trajectory, start, goal)``, coloured by
+    |u_agent| on a colour scale shared by all (the paper's Fig-DG-variousA)."""
+    count = max(len(panels), 1)
+    cols = min(count, 3)
+    rows = math.ceil(count / cols)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(5 * cols, 2.9 * rows), squeeze=False, constrained_layout=True
+    )
+    speeds = [
+        float((tr["fluid_velocity"] + tr["propel_velocity"]).norm(dim=-1).max())
+        for _, _, tr, _, _ in panels
+    ]
+    norm = plt.Normalize(0, max(speeds, default=1.0))
+    lines = None
+    for ax, (title, flow, traj, start, goal), letter in zip(
+        axes.flat, panels, "abcdefghijklmnopqrstuvwxyz", strict=False
+    ):
+        lines = _speed_line(ax, traj, norm)
+        _frame(ax, flow, start, goal, legend=letter == "a")
+        ax.set_title(f"({letter}) {title}", fontsize=9)
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.axis("off")
+    if lines is not None:
+        fig.colorbar(lines, ax=axes, label="|u_agent|", shrink=0.8)
+    return fig
+
+
+def figure_sweep_energy_ratio(
+    rows: list[dict[str, Any]], groups: list[dict[str, Any]], keys: list[str]
+):
+    """The energy ratio (each job's median over its releases) against the swept value: each
+    seed as a grey dot, the IQM over the seeds with its bootstrap confidence interval.
+
+    A single numeric swept key is the x axis (logarithmic where its values span a factor of
+    10 or more); otherwise each combination of the keys is a category.
+    """
+    from migration.summarize import value_of
+
+    fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
+    labels = [", ".join(str(g[k]) for k in keys) or "all" for g in groups]
+    values = [value_of(g[keys[0]]) if len(keys) == 1 and g[keys[0]] != "" else None for g in groups]
+    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
+    x = np.array(values, dtype=float) if numeric else np.arange(len(groups), dtype=float)
+    position = dict(zip(labels, x, strict=True))
+    for row in rows:
+        label = ", ".join(str(row[k]) for k in keys) or "all"
+        if row["energy_ratio_median"] is not None and label in position:
+            ax.plot(position[label], row["energy_ratio_median"], "o", color="0.6", ms=4)
+    has = [g["energy_ratio_iqm"] is not None for g in groups]
+    iqm = np.array([g["energy_ratio_iqm"] for g, h in zip(groups, has, strict=True) if h])
+    low = np.array([g["energy_ratio_iqm_ci_low"] for g, h in zip(groups, has, strict=True) if h])
+    high = np.array([g["energy_ratio_iqm_ci_high"] for g, h in zip(groups, has, strict=True) if h])
+    if len(iqm):
+        xs = x[np.array(has)]
+        ax.errorbar(xs, iqm, yerr=[iqm - low, high - iqm], fmt="s-", color="tab:blue",
+                    capsize=4, label="IQM over seeds, 95 % CI")  # fmt: skip
+    ax.axhline(1.0, color="tab:red", ls=":", label="naive agent")
+    ax.plot([], [], "o", color="0.6", ms=4, label="a seed")
+    if numeric and len(x) and x.min() > 0 and x.max() >= 10 * x.min():
+        ax.set_xscale("log")
+    if not numeric:
+        ax.set_xticks(x, labels, rotation=20)
+    ax.set_xlabel(", ".join(keys) or "job")
+    ax.set_ylabel("E_propel smart / naive")
+    ax.legend(fontsize=8)
+    return fig

@@ -1,0 +1,350 @@
+"""Summary of a sweep: ``python -m migration.summarize <multirun dir>``.
+
+Reads every job of a ``python -m migration.train -m ...`` sweep (its ``.hydra/overrides.yaml``,
+``eval/metrics.json`` and ``evaluations.csv``) and writes into the sweep's folder:
+
+- ``summary.csv``: a row per job: its swept values and seed, ``status`` (``ok``, or ``failed``
+  for a job with no metrics: one that failed, was refused, is still running or never started),
+  success, arrival time, E_propel of the smart and the naive agent, energy ratio, angle
+  correlations, frames and wall-clock in all and to the first evaluation that met the bar;
+- ``summary_by_value.csv``: a row per swept value (the seeds pooled): the median and the
+  interquartile mean (IQM) of the energy ratio over the seeds, each with a 95 % percentile
+  bootstrap confidence interval (as rliable recommends for few runs), the mean success rate;
+- ``summary.md``: both tables;
+- ``Fig-sweep-trajectories.png``: a trajectory per swept value, coloured by |u_agent| (the
+  paper's Fig-DG-variousA), from the seed of the median energy ratio;
+- ``Fig-sweep-energy-ratio.png``: the energy ratio against the swept value, each seed and the
+  IQM with its confidence interval.
+
+The jobs expected are those Hydra's basic sweeper makes of ``multirun.yaml`` (the sweeper's
+params and the command line), in folders ``<multirun dir>/<job number>`` (``hydra.sweep.subdir``
+of conf/train.yaml), so a job that left no folder is listed too; a job is never dropped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import sys
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import OmegaConf
+from tqdm import tqdm
+
+from migration.atomic import write_text_atomic
+from migration.run_folder import RunFolder, read_evaluations
+
+METRIC_COLUMNS = (
+    "success_rate",
+    "arrival_time",
+    "E_propel_smart",
+    "E_propel_naive",
+    "energy_ratio",
+    "energy_ratio_median",
+    "angle_correlation",
+    "angle_correlation_circular",
+)
+BOOTSTRAP_SAMPLES = 2000
+CONFIDENCE = 0.95
+
+
+@dataclass
+class Job:
+    """One job of a sweep: its number, folder, overrides ``{key: value text}`` and results."""
+
+    number: int
+    folder: Path
+    overrides: dict[str, str]
+    metrics: dict[str, Any] | None = None
+    evaluations: list[dict[str, Any]] = field(default_factory=list)
+    note: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.metrics is not None
+
+
+# ------------------------------------------------------------------------------ reading
+def _parse(overrides: list[str]) -> OrderedDict:
+    """Hydra overrides ``key=value`` as ``{key: Override}``, the later of a key winning (as
+    Hydra's sweeper takes the command line over ``hydra.sweeper.params``)."""
+    parsed = OverridesParser.create().parse_overrides(list(overrides))
+    return OrderedDict((o.key_or_group, o) for o in parsed)
+
+
+def expected_jobs(sweep_dir: Path) -> tuple[list[dict[str, str]], list[str]]:
+    """The jobs' overrides ``[{key: value text}]`` in job order and the swept keys, as Hydra's
+    basic sweeper made them of ``multirun.yaml``; none where there is no ``multirun.yaml``."""
+    path = sweep_dir / "multirun.yaml"
+    if not path.is_file():
+        return [], []
+    hydra = OmegaConf.load(path).hydra
+    params = [f"{k}={v}" for k, v in (hydra.sweeper.get("params") or {}).items()]
+    arguments = params + list(hydra.overrides.task)
+    swept = [key for key, o in _parse(arguments).items() if o.is_sweep_override()]
+    batches = BasicSweeper.split_arguments(
+        OverridesParser.create().parse_overrides(arguments), None
+    )
+    jobs = [
+        {key.lstrip("+"): value for key, value in (o.split("=", 1) for o in job)}
+        for batch in batches
+        for job in batch
+    ]
+    return jobs, swept
+
+
+def read_job(number: int, folder: Path, overrides: dict[str, str]) -> Job:
+    """A job's results: ``eval/metrics.json`` and ``evaluations.csv``; its own
+    ``.hydra/overrides.yaml`` where it has one."""
+    job = Job(number, folder, overrides)
+    own = folder / ".hydra" / "overrides.yaml"
+    if own.is_file():
+        job.overrides = {
+            key.lstrip("+"): o.get_value_element_as_str()
+            for key, o in _parse(list(OmegaConf.load(own))).items()
+        }
+    failed, metrics = folder / "failed.json", RunFolder.metrics_json(folder / "eval")
+    if not folder.is_dir():
+        job.note = "no job folder"
+    elif metrics.is_file():
+        job.metrics = json.loads(metrics.read_text())
+    elif failed.is_file():
+        job.note = json.loads(failed.read_text()).get("error", "failed")
+    else:
+        job.note = "no eval/metrics.json"
+    job.evaluations = read_evaluations(RunFolder(folder).evaluations_csv)
+    return job
+
+
+def read_sweep(sweep_dir: str | Path) -> tuple[list[Job], list[str]]:
+    """Every job of a sweep, expected or found, in job order, and the swept keys (seed last)."""
+    sweep_dir = Path(sweep_dir)
+    if not sweep_dir.is_dir():
+        raise FileNotFoundError(f"{sweep_dir} is not a folder")
+    expected, swept = expected_jobs(sweep_dir)
+    found = {
+        int(p.parent.parent.name): p.parent.parent
+        for p in sweep_dir.glob("*/.hydra/overrides.yaml")
+        if p.parent.parent.name.isdigit()
+    }
+    if not expected and not found:
+        raise FileNotFoundError(f"{sweep_dir} holds no sweep: no multirun.yaml, no job folders")
+    numbers = sorted(set(range(len(expected))) | set(found))
+    jobs = [
+        read_job(n, found.get(n, sweep_dir / str(n)), expected[n] if n < len(expected) else {})
+        for n in numbers
+    ]
+    if not swept:  # no multirun.yaml: the keys whose values differ between the jobs
+        keys = list(OrderedDict.fromkeys(k for job in jobs for k in job.overrides))
+        swept = [k for k in keys if len({job.overrides.get(k) for job in jobs}) > 1]
+    swept = [k.lstrip("+") for k in swept if k.lstrip("+") != "seed"] + ["seed"]
+    return jobs, swept
+
+
+# ------------------------------------------------------------------------------ statistics
+def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Interquartile mean: the mean of the middle half, cutting ``int(n / 4)`` values from each
+    end along ``axis`` (``scipy.stats.trim_mean(values, 0.25)``, rliable's IQM)."""
+    values = np.sort(np.asarray(values, dtype=float), axis=axis)
+    n = values.shape[axis]
+    cut = int(0.25 * n)
+    return np.take(values, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
+
+
+def bootstrap_ci(
+    values: np.ndarray, statistic, samples: int = BOOTSTRAP_SAMPLES, seed: int = 0
+) -> tuple[float, float]:
+    """Percentile bootstrap confidence interval (:data:`CONFIDENCE`) of ``statistic`` over
+    ``values`` ``[n]``: ``samples`` resamples with replacement, from a generator seeded with
+    ``seed`` (the same interval every time)."""
+    values = np.asarray(values, dtype=float)
+    rng = np.random.default_rng(seed)
+    resampled = values[rng.integers(0, len(values), size=(samples, len(values)))]  # [B, n]
+    stats = statistic(resampled, axis=-1)  # [B]
+    tail = 100 * (1 - CONFIDENCE) / 2
+    low, high = np.percentile(stats, [tail, 100 - tail])
+    return float(low), float(high)
+
+
+# ------------------------------------------------------------------------------ tables
+def first_solved(evaluations: list[dict[str, Any]]) -> dict[str, Any] | None:
+    return next((row for row in evaluations if row["solved"]), None)
+
+
+def job_row(job: Job, swept: list[str]) -> dict[str, Any]:
+    metrics = job.metrics or {}
+    solved = first_solved(job.evaluations)
+    last = job.evaluations[-1] if job.evaluations else {}
+    return {
+        "job": job.number,
+        "status": "ok" if job.ok else "failed",
+        **{key: job.overrides.get(key, "") for key in swept},
+        **{key: metrics.get(key) for key in METRIC_COLUMNS},
+        "frames": last.get("frames"),
+        "wall_time": last.get("wall_time"),
+        "frames_to_solved": solved and solved["frames"],
+        "wall_time_to_solved": solved and solved["wall_time"],
+        "note": job.note,
+    }
+
+
+def value_of(text: str) -> Any:
+    """An override's value text as Hydra reads it (``0.05`` a float, ``true`` a bool)."""
+    return OverridesParser.create().parse_override(f"k={text}").value()
+
+
+def group_rows(rows: list[dict[str, Any]], keys: list[str]) -> list[dict[str, Any]]:
+    """A row per combination of the swept ``keys`` (the seeds pooled), in sorted order."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for row in rows:
+        groups.setdefault(tuple(row[k] for k in keys), []).append(row)
+
+    def order(item):
+        return tuple(_sortable(value_of(v)) if v != "" else (2, "") for v in item[0])
+
+    aggregated = []
+    for values, members in sorted(groups.items(), key=order):
+        ratios = np.array(
+            [r["energy_ratio_median"] for r in members if r["energy_ratio_median"] is not None]
+        )
+        success = [r["success_rate"] for r in members if r["status"] == "ok"]
+        row = {**dict(zip(keys, values, strict=True)), "jobs": len(members)}
+        row["failed"] = sum(r["status"] == "failed" for r in members)
+        row["success_rate_mean"] = float(np.mean(success)) if success else None
+        row["with_energy_ratio"] = len(ratios)
+        for name, statistic in (("median", np.median), ("iqm", iqm)):
+            has = len(ratios) > 0
+            row[f"energy_ratio_{name}"] = float(statistic(ratios)) if has else None
+            low, high = bootstrap_ci(ratios, statistic) if has else (None, None)
+            row[f"energy_ratio_{name}_ci_low"], row[f"energy_ratio_{name}_ci_high"] = low, high
+        aggregated.append(row)
+    return aggregated
+
+
+def _sortable(value: Any) -> tuple:
+    if isinstance(value, bool | int | float):
+        return (0, float(value))
+    return (1, str(value))
+
+
+def _cell(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        return f"{value:.6g}" if math.isfinite(value) else ""
+    return str(value)
+
+
+def csv_text(rows: list[dict[str, Any]]) -> str:
+    text = io.StringIO()
+    writer = csv.writer(text)
+    writer.writerow(rows[0].keys() if rows else [])
+    for row in rows:
+        writer.writerow([_cell(v) for v in row.values()])
+    return text.getvalue()
+
+
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return "(none)\n"
+    header = list(rows[0])
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_cell(row[k]) for k in header) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------------ figures
+def trajectory_panels(jobs: list[Job], rows: list[dict[str, Any]], keys: list[str]) -> list:
+    """A panel per combination of ``keys``: the best-return trajectory of its job with the
+    median energy ratio (the first that finished, if none arrived), re-evaluated from its
+    checkpoint; ``(title, flow, trajectory, start, goal)``."""
+    from migration import build
+    from migration.evaluate import evaluate_policy
+
+    chosen = []
+    for group in group_rows(rows, keys):
+        members = [
+            (r["energy_ratio_median"], job)
+            for r, job in zip(rows, jobs, strict=True)
+            if job.ok and all(r[k] == group[k] for k in keys)
+        ]
+        arrived = sorted((m for m in members if m[0] is not None), key=lambda m: m[0])
+        if members:
+            pick = arrived[(len(arrived) - 1) // 2] if arrived else members[0]
+            chosen.append((", ".join(f"{k}={group[k]}" for k in keys) or "all", pick[1]))
+    panels = []
+    for title, job in tqdm(chosen, desc="trajectories", unit="job", leave=False):
+        run = RunFolder(job.folder)
+        cfg = run.load_config()
+        env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
+        evaluation = evaluate_policy(env, run.load_policy(cfg, env, job.metrics["checkpoint"]))
+        smart = evaluation.smart[evaluation.best]
+        title = f"{title} (seed {cfg.seed})"
+        panels.append((title, evaluation.flow, smart, evaluation.start, evaluation.goal))
+    return panels
+
+
+def summarize(sweep_dir: str | Path, figures: bool = True) -> list[Path]:
+    """Write the summary files of a sweep into its folder; return their paths."""
+    sweep_dir = Path(sweep_dir)
+    jobs, swept = read_sweep(sweep_dir)
+    rows = [job_row(job, swept) for job in jobs]
+    keys = [k for k in swept if k != "seed"]
+    groups = group_rows(rows, keys)
+    written = [
+        write_text_atomic(sweep_dir / "summary.csv", csv_text(rows)),
+        write_text_atomic(sweep_dir / "summary_by_value.csv", csv_text(groups)),
+    ]
+    failed = sum(r["status"] == "failed" for r in rows)
+    markdown = (
+        f"# Sweep {sweep_dir.name}\n\n{len(rows)} jobs, {failed} failed; swept: "
+        f"{', '.join(swept)}.\n\n## Jobs\n\n{markdown_table(rows)}\n"
+        f"## By value (seeds pooled; energy ratio: each job's median over its releases; "
+        f"{int(100 * CONFIDENCE)} % percentile bootstrap intervals of {BOOTSTRAP_SAMPLES} "
+        f"resamples)\n\n{markdown_table(groups)}"
+    )
+    written.append(write_text_atomic(sweep_dir / "summary.md", markdown))
+    if figures and any(job.ok for job in jobs):
+        from migration import plots
+
+        drawn = {
+            "Fig-sweep-trajectories": plots.figure_trajectory_grid(
+                trajectory_panels(jobs, rows, keys)
+            ),
+            "Fig-sweep-energy-ratio": plots.figure_sweep_energy_ratio(rows, groups, keys),
+        }
+        written += plots.save_figures(sweep_dir, drawn)
+    return written
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m migration.summarize",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "sweep_dir", help="a sweep's folder (outputs/multirun/...), holding multirun.yaml"
+    )
+    parser.add_argument("--no-figures", action="store_true", help="the tables only")
+    args = parser.parse_args(argv)
+    try:
+        written = summarize(args.sweep_dir, figures=not args.no_figures)
+    except FileNotFoundError as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(1) from None
+    for path in written:
+        print(path)
+
+
+if __name__ == "__main__":
+    main()
