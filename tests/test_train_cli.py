@@ -2,11 +2,18 @@
 
 import csv
 import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 import torch
 
-from tests.conftest import TINY_TRAIN, run_module
+from migration.checkpoint import load_checkpoint, verify_file
+from tests.conftest import ROOT, TINY_TRAIN, run_module
 
 METRIC_KEYS = {
     "flow",
@@ -153,3 +160,92 @@ def test_stop_when_solved_keeps_and_evaluates_the_first_policy_that_meets_the_ba
         metrics["E_propel_smart"] / metrics["E_propel_naive"]
     )
     assert metrics["energy_ratio_median"] == metrics["energy_ratio"]
+
+
+# ------------------------------------------------------------------- one folder, one writer
+def finish(process: subprocess.Popen) -> subprocess.CompletedProcess:
+    out, err = process.communicate(timeout=60)
+    return subprocess.CompletedProcess(process.args, process.returncode, out, err)
+
+
+def test_a_second_writer_is_refused_at_once_naming_the_first(tmp_path):
+    """Two real processes: while a training holds its folder, a resume of it and an
+    evaluation into it are refused in one line naming the training's process id."""
+    run_dir = tmp_path / "run"
+    first = subprocess.Popen(
+        [sys.executable, "-m", "migration.train", *TINY_TRAIN, "train.total_frames=100000",
+         "eval.figures=false", f"hydra.run.dir={run_dir}"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while not (run_dir / "checkpoints" / "last.pt").is_file():
+            assert first.poll() is None, first.communicate()[1][-2000:]
+            assert time.monotonic() < deadline, "no checkpoint appeared"
+            time.sleep(0.05)
+        assert (run_dir / ".writer.pid").read_text().strip() == str(first.pid)
+        others = [  # started together, so that their imports overlap
+            subprocess.Popen(
+                [sys.executable, "-m", *command], cwd=ROOT, text=True,
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            )  # fmt: skip
+            for command in (["migration.train", f"resume={run_dir}"],
+                            ["migration.evaluate", str(run_dir)])
+        ]  # fmt: skip
+        second, evaluation = (finish(p) for p in others)
+        assert first.poll() is None, "the first training ended before the second writer came"
+    finally:
+        first.send_signal(signal.SIGINT)
+        _, err = first.communicate(timeout=120)
+    assert first.returncode == 0, err[-2000:]  # the first one stopped as asked, unharmed
+    busy = f"{run_dir} is in use by process {first.pid}"
+    for result, status in ((second, 2), (evaluation, 1)):
+        assert result.returncode == status, result.stderr[-2000:]
+        errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+        assert len(errors) == 1 and busy in errors[0], result.stderr[-2000:]
+    assert not (run_dir / "eval").exists() and not (run_dir / ".writer.pid").exists()
+    last = load_checkpoint(run_dir / "checkpoints" / "last.pt")  # whole, and its buffer too
+    for name, record in last["buffer"]["files"].items():
+        verify_file(run_dir / "checkpoints" / last["buffer"]["dir"] / name, record)
+
+
+def test_a_resume_into_another_output_folder_is_refused(tiny_run, tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    result = run_module(
+        "migration.train", f"resume={tiny_run}", f"hydra.run.dir={elsewhere}", timeout=60
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines()[-1] == (
+        f"error: resume={str(tiny_run)!r} is not allowed: the output folder, not {elsewhere}: "
+        "a resumed run writes into its own folder"
+    )
+    assert not elsewhere.exists()
+
+
+def test_a_fresh_run_into_a_folder_holding_a_run_is_refused(tiny_run, tmp_path):
+    run_dir = tmp_path / "copy"
+    shutil.copytree(tiny_run, run_dir)
+    last = (run_dir / "checkpoints" / "last.pt").read_bytes()
+    result = run_module("migration.train", *TINY_TRAIN, f"hydra.run.dir={run_dir}", timeout=60)
+    assert result.returncode == 2
+    assert "hydra.run.dir=" in result.stderr and "holding no training run" in result.stderr
+    assert (run_dir / "checkpoints" / "last.pt").read_bytes() == last
+
+
+def test_a_failed_job_of_a_sweep_is_recorded_and_the_sweep_goes_on(tmp_path):
+    sweep = tmp_path / "sweep"
+    result = run_module(
+        "migration.train",
+        "-m",
+        "seed=-1,0",
+        *TINY_TRAIN,
+        "train.total_frames=1024",
+        "eval.figures=false",
+        f"hydra.sweep.dir={sweep}",
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    failed = json.loads((sweep / "0" / "failed.json").read_text())
+    assert failed["type"] == "ConfigError" and failed["error"].startswith("seed=-1")
+    assert (sweep / "1" / "eval" / "metrics.json").is_file()
+    assert not (sweep / "1" / "failed.json").exists()
