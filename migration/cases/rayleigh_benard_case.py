@@ -14,7 +14,7 @@ from pathlib import Path
 
 from migration import plots
 from migration.cases import Case
-from migration.flows.recording import RecordedRayleighBenardConfig
+from migration.flows.recorder import RecordedRayleighBenardConfig
 
 
 def figures(out: Path, evaluation, episodes: dict | None) -> list[Path]:

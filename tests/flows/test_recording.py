@@ -10,7 +10,8 @@ from torchrl.envs.utils import check_env_specs
 
 from migration.checks import ConfigError
 from migration.envs import MigrationEnv, TaskParams
-from migration.flows.recording import RecordedFlow, RecordedRayleighBenardConfig
+from migration.flows.recorder import RecordedRayleighBenardConfig
+from migration.flows.recording import RecordedFlow
 
 S, NY, NX, INTERVAL = 3, 4, 8, 0.5  # snapshots, nodes across H and L, free-fall times
 H = 1.0 / NY  # node spacing

@@ -1,0 +1,668 @@
+"""The recorded Rayleigh-Benard flow's config and its producer.
+
+Finds, or produces, the recorded Rayleigh-Benard flow of a config
+(:class:`RecordedRayleighBenardConfig`): runs the lattice
+Boltzmann solver from the conductive state through ``flow.spinup`` free-fall times, then
+stores ``u``, ``v`` and ``T`` (free-fall units, downsampled to ``flow.stored_resolution``
+nodes across H, as ``flow.stored_dtype``) every ``flow.interval`` for
+``flow.recording_duration``. The recording ``<name>.pt`` and its metadata ``<name>.json`` go
+into ``flow.cache_dir``; ``<name>`` ends in a hash of the key (every setting that determines
+the numbers), so a recording is produced once and then found.
+
+Robustness:
+
+* two processes wanting the same missing recording: a file lock ``<name>.lock`` lets one
+  produce it while the other waits, then finds it;
+* an interrupted recording restarts where it stopped: the solver state after the spin-up is
+  cached (``spinup-<...>.pt``, shared by every recording of the same spin-up) and the
+  snapshots go into ``<name>.partial/`` in chunks of ``CHUNK_FF`` free-fall times, each with
+  the solver state at its end;
+* every file is written atomically and verified on load against the size and SHA-256
+  recorded when it was written; a corrupt cache file is reported by name and regenerated, a
+  corrupt ``flow.recording_path`` is refused.
+
+The spin-up is past its transient when the kinetic energy has stopped drifting: see
+:func:`stationarity`. The metadata also holds the interpolation error of the stored
+recording against the solver's full field (:func:`interpolation_error`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import torch
+from filelock import FileLock, Timeout
+from torch import Tensor
+from tqdm import tqdm
+
+from migration.atomic import write_json_atomic
+from migration.checks import ConfigError, require
+from migration.flows.lbm import RayleighBenardSolver
+from migration.flows.lbm.rb_schema import RayleighBenardConfig, validate
+from migration.flows.recording import (
+    STORED_DTYPES,
+    CorruptRecording,
+    RecordedFlow,
+    key_name,
+    load_recording,
+    metadata_path,
+    read_recording,
+    read_verified,
+    recording_key,
+    recording_name,
+    spinup_key,
+    write_verified,
+)
+
+MAX_SNAPSHOTS = 1_000_000
+UNITS = ("lattice", "free_fall")
+
+
+# --------------------------------------------------------------------------------- config
+@dataclass
+class RecordedRayleighBenardConfig(RayleighBenardConfig):
+    """The paper's Rayleigh-Benard flow (Sec. IV), recorded once and read back.
+
+    The solver fields are those of :class:`RayleighBenardConfig`; ``python -m
+    migration.simulate`` ignores the recording fields below. Times in free-fall units.
+    """
+
+    mach: float = 0.2  # the simulate default: free-fall velocity / lattice sound speed
+    spinup: float = 100.0  # free-fall times run from the conductive start before recording
+    interval: float = 0.1  # free-fall times between snapshots
+    recording_duration: float = 200.0  # free-fall times recorded (snapshots at 0..duration)
+    stored_resolution: int = 64  # nodes across H in the stored fields (resolution / even k)
+    stored_dtype: str = "float16"  # "float16" or "float32"
+    cache_dir: str = "outputs/recordings"  # where recordings are found or produced
+    recording_path: str | None = None  # a recording file to use instead; its key must match
+    # The unit of the velocities and times the agent sees (env.propel_max, dt, t_max, ...):
+    # "lattice" reads them as the paper does, in lattice units of a solver run at lattice_mach
+    # (velocity unit k U with k = lattice_mach / sqrt(3), time unit H / (k U)); "free_fall" in
+    # free-fall units (k = 1). The recording itself is always stored in free-fall units.
+    units: str = "lattice"
+    lattice_mach: float = 0.1  # the authors' Mach number, for units=lattice
+
+    def check(self, prefix: str = "flow") -> None:
+        """Raise :class:`ConfigError` naming the first field out of range."""
+        validate(self)
+
+        def finite_in(name: str, low: float, high: float, allowed: str) -> None:
+            value = getattr(self, name)
+            ok = isinstance(value, int | float) and math.isfinite(value) and low <= value <= high
+            require(ok, f"{prefix}.{name}", value, allowed)
+
+        finite_in("spinup", 0.0, 1e5, "a finite number of free-fall times in [0, 1e5]")
+        finite_in("recording_duration", 1e-9, 1e5, "a finite number of free-fall times in (0, 1e5]")
+        finite_in(
+            "interval", 1e-9, self.recording_duration, "a finite time in (0, recording_duration]"
+        )
+        intervals = self.recording_duration / self.interval
+        require(
+            abs(intervals - round(intervals)) < 1e-6 * max(1.0, intervals)
+            and round(intervals) < MAX_SNAPSHOTS,
+            f"{prefix}.recording_duration",
+            self.recording_duration,
+            f"a whole number (< {MAX_SNAPSHOTS}) of intervals of {self.interval}",
+        )
+        steps_per_interval = self.interval * self.resolution / (self.mach * 3**-0.5)
+        require(
+            steps_per_interval >= 1,
+            f"{prefix}.interval",
+            self.interval,
+            f"at least one lattice step ({1 / steps_per_interval * self.interval:.3g})",
+        )
+        factor = self.resolution / self.stored_resolution if self.stored_resolution > 0 else 0
+        nx = self.shape[1]
+        require(
+            isinstance(self.stored_resolution, int)
+            and 2 <= self.stored_resolution <= self.resolution
+            and factor == int(factor)
+            and (factor == 1 or factor % 2 == 0)
+            and nx % int(factor) == 0,
+            f"{prefix}.stored_resolution",
+            self.stored_resolution,
+            f"resolution={self.resolution} divided by 1 or an even whole number that also "
+            f"divides the {nx} nodes across L",
+        )
+        require(
+            self.stored_dtype in STORED_DTYPES,
+            f"{prefix}.stored_dtype",
+            self.stored_dtype,
+            f"one of {sorted(STORED_DTYPES)}",
+        )
+        require(
+            isinstance(self.cache_dir, str) and self.cache_dir.strip() != "",
+            f"{prefix}.cache_dir",
+            self.cache_dir,
+            "a folder path",
+        )
+        require(
+            self.recording_path is None or str(self.recording_path).strip() != "",
+            f"{prefix}.recording_path",
+            self.recording_path,
+            "null or a recording file (.pt)",
+        )
+        require(self.units in UNITS, f"{prefix}.units", self.units, f"one of {sorted(UNITS)}")
+        finite_in("lattice_mach", 1e-6, 0.3, "a Mach number in (0, 0.3]")
+
+    @property
+    def velocity_scale(self) -> float:
+        """``k``: the agent's velocity unit over the free-fall velocity (see ``units``)."""
+        return self.lattice_mach / math.sqrt(3) if self.units == "lattice" else 1.0
+
+    @property
+    def time_span(self) -> float:
+        """The recording's duration in the agent's time unit, ``recording_duration / k``."""
+        return self.recording_duration / self.velocity_scale
+
+    @property
+    def snapshots(self) -> int:
+        """Number of stored snapshots, at times ``0, interval, ..., recording_duration``."""
+        return round(self.recording_duration / self.interval) + 1
+
+    def build(self, device: str | torch.device = "cpu", progress: bool = True) -> RecordedFlow:
+        """Find or produce the recording (:func:`ensure_recording`), load it."""
+        path = ensure_recording(self, progress=progress)
+        return load_recording(path, self.velocity_scale, device, expected_key=recording_key(self))
+
+
+CHUNK_FF = 10.0  # free-fall times of snapshots per chunk file: the unit of a restart
+SPINUP_SAMPLE_FF = 0.5  # free-fall times between samples of the observables in the spin-up
+STATIONARY_WINDOW_FF = 10.0  # length of the windows whose mean kinetic energy is compared
+STATIONARY_TOLERANCE = 0.05  # relative distance of a window mean from the reference mean
+REFERENCE_WINDOW_FF = 20.0  # the reference: the mean over the last 20 free-fall times
+ERROR_POINTS = 4096  # random points per probe of the interpolation error
+SAMPLED = ("nusselt_hot", "nusselt_cold", "nusselt_volume", "reynolds", "kinetic_energy")
+
+
+# --------------------------------------------------------------------------------- public
+def ensure_recording(cfg: RecordedRayleighBenardConfig, progress: bool = True) -> Path:
+    """Find or produce the recording of ``cfg``; return the path of its verified ``.pt`` file.
+
+    With ``cfg.recording_path`` set, that file is verified and its key checked against ``cfg``
+    (it is never regenerated). Otherwise the recording is looked up in ``cfg.cache_dir``: a
+    missing one is produced under a file lock (the time it takes: see ``docs/recording.md``),
+    a corrupt one is reported on stderr by name and regenerated.
+
+    Raises:
+        ConfigError: a field out of range, a cache folder that cannot be written, or a
+            ``recording_path`` whose key differs from ``cfg`` (names ``flow.<field>``).
+        CorruptRecording: ``recording_path`` is missing, truncated or corrupt.
+        SimulationDiverged: the solver blew up while producing the recording.
+    """
+    cfg.check()
+    if cfg.recording_path is not None:
+        path = Path(cfg.recording_path)
+        if not path.is_file():
+            raise ConfigError(f"flow.recording_path={str(path)!r} is not allowed: no such file")
+        read_recording(path, recording_key(cfg))
+        return path
+    cache = writable_cache_dir(cfg.cache_dir)
+    path = cache / f"{recording_name(cfg)}.pt"
+    if is_intact(path, recording_key(cfg), repair=False):
+        return path
+    with _lock(path, progress):
+        if not is_intact(path, recording_key(cfg), repair=True):  # or made by another process
+            produce_recording(cfg, path, progress)
+    return path
+
+
+def writable_cache_dir(cache_dir: str) -> Path:
+    """``cache_dir``, created if needed; :class:`ConfigError` naming ``flow.cache_dir`` if it
+    cannot be written."""
+    path = Path(cache_dir).expanduser()
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as error:
+        reason = error.strerror or type(error).__name__
+        raise ConfigError(
+            f"flow.cache_dir={cache_dir!r} is not allowed: a folder this process can write "
+            f"({reason})"
+        ) from None
+    return path
+
+
+def is_intact(path: Path, key: dict[str, Any], repair: bool) -> bool:
+    """Whether the cache's recording ``path`` is there and verifies.
+
+    With ``repair`` (only under the lock: without it, a recording another process is still
+    writing would look corrupt) a corrupt one (file or metadata) is reported on stderr by name
+    and removed, so that it is regenerated.
+    """
+    if not path.exists() and not metadata_path(path).exists():
+        return False
+    try:
+        read_recording(path, key)
+        return True
+    except (CorruptRecording, ConfigError) as error:
+        if not repair:
+            return False
+        print(f"warning: {error}; regenerating it", file=sys.stderr)
+        path.unlink(missing_ok=True)
+        metadata_path(path).unlink(missing_ok=True)
+        return False
+
+
+@contextmanager
+def _lock(path: Path, progress: bool) -> Iterator[None]:
+    """Hold ``<name>.lock`` beside ``path``; say so when another process holds it first."""
+    lock = FileLock(str(path.with_suffix(".lock")))
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        if progress:
+            print(f"waiting for another process producing {path.name}", file=sys.stderr)
+        lock.acquire()
+    try:
+        yield
+    finally:
+        lock.release()
+
+
+# --------------------------------------------------------------------------------- produce
+def produce_recording(cfg: RecordedRayleighBenardConfig, path: Path, progress: bool) -> None:
+    """Spin up (or load the cached spin-up), record the snapshots chunk by chunk into
+    ``<name>.partial/`` (resuming what is there), then write ``path`` and its metadata."""
+    partial = path.with_suffix(".partial")
+    solver = RayleighBenardSolver(cfg)
+    total_ff = cfg.spinup + cfg.recording_duration
+    with tqdm(
+        total=total_ff,
+        desc="recording",
+        unit="ff",
+        disable=not progress,
+        mininterval=1.0,
+        bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} ff [{elapsed}<{remaining}] {postfix}",
+    ) as bar:
+        state = _resume(cfg, partial, solver)
+        if state is None:
+            spinup = ensure_spinup(cfg, solver, path.parent, bar)
+            state = _fresh_progress(cfg, spinup)
+        bar.update(cfg.spinup + state["next_snapshot"] * cfg.interval - bar.n)
+        record_chunks(cfg, solver, partial, state, bar)
+    write_recording(cfg, path, partial, state)
+    shutil.rmtree(partial, ignore_errors=True)
+
+
+def _fresh_progress(cfg: RecordedRayleighBenardConfig, spinup: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "key": recording_key(cfg),
+        "spinup": spinup,
+        "next_snapshot": 0,
+        "chunks": [],
+        "probes": [],
+        "state": None,
+        "samples": {name: [] for name in ("time", *SAMPLED)},
+        "wall_clock_s": 0.0,
+    }
+
+
+def _resume(
+    cfg: RecordedRayleighBenardConfig, partial: Path, solver: RayleighBenardSolver
+) -> dict[str, Any] | None:
+    """The progress of an interrupted recording, its solver state loaded; None if none usable."""
+    progress_file = partial / "progress.json"
+    if not progress_file.is_file():
+        return None
+    try:
+        state = json.loads(progress_file.read_text())
+        if state.get("key") != recording_key(cfg) or state.get("state") is None:
+            raise CorruptRecording(f"{progress_file} belongs to another recording")
+        for record in (*state["chunks"], *state["probes"]):
+            read_verified(partial / record["file"], record)
+        solver.load_state_dict(read_verified(partial / state["state"]["file"], state["state"]))
+    except (CorruptRecording, ValueError, KeyError, TypeError) as error:
+        print(f"warning: {error}; recording again from the spin-up", file=sys.stderr)
+        shutil.rmtree(partial, ignore_errors=True)
+        return None
+    return state
+
+
+def ensure_spinup(
+    cfg: RecordedRayleighBenardConfig, solver: RayleighBenardSolver, cache: Path, bar: tqdm
+) -> dict[str, Any]:
+    """Bring ``solver`` to the end of the spin-up, from the cache if it is there (verified);
+    otherwise run it and cache it. Returns the spin-up's metadata (stationarity, wall-clock)."""
+    if cfg.spinup == 0:
+        return {"key": spinup_key(cfg), "stationarity": None, "wall_clock_s": 0.0}
+    stem = key_name("spinup", spinup_key(cfg))
+    state_path, meta_path = cache / f"{stem}.pt", cache / f"{stem}.json"
+    with FileLock(str(cache / f"{stem}.lock")):
+        meta = _cached_spinup(state_path, meta_path, spinup_key(cfg))
+        if meta is not None:
+            solver.load_state_dict(read_verified(state_path, meta["file"]))
+            return meta
+        meta = run_spinup(cfg, solver, bar)
+        meta["file"] = write_verified(state_path, {**solver.state_dict(), "key": meta["key"]})
+        write_json_atomic(meta_path, meta)
+    return meta
+
+
+def _cached_spinup(state_path: Path, meta_path: Path, key: dict[str, Any]) -> dict | None:
+    if not meta_path.is_file():
+        return None
+    try:
+        meta = json.loads(meta_path.read_text())
+        if meta.get("key") != key:
+            raise CorruptRecording(f"spin-up metadata {meta_path} holds another key")
+        state = read_verified(state_path, meta["file"])
+        if state.get("key") != key:
+            raise CorruptRecording(f"spin-up state {state_path} holds another key")
+    except (CorruptRecording, ValueError, KeyError, TypeError) as error:
+        print(f"warning: {error}; running the spin-up again", file=sys.stderr)
+        return None
+    return meta
+
+
+def run_spinup(
+    cfg: RecordedRayleighBenardConfig, solver: RayleighBenardSolver, bar: tqdm
+) -> dict[str, Any]:
+    """Run the solver to ``cfg.spinup``, sampling the observables every ``SPINUP_SAMPLE_FF``."""
+    started = time.perf_counter()
+    samples: dict[str, list[float]] = {name: [] for name in ("time", *SAMPLED)}
+    count = max(1, round(cfg.spinup / SPINUP_SAMPLE_FF))
+    for k in range(1, count + 1):
+        solver.advance_to(cfg.spinup * k / count)
+        _append_sample(samples, solver)
+        bar.update(solver.time_ff - bar.n)
+        bar.set_postfix_str(f"spin-up Nu={samples['nusselt_hot'][-1]:.1f}", refresh=False)
+    check = stationarity(samples["time"], samples["kinetic_energy"], cfg.spinup)
+    if not check["met"]:
+        print(
+            f"warning: flow.spinup={cfg.spinup:g} is not known to be past the transient: "
+            f"{check['rule']}",
+            file=sys.stderr,
+        )
+    return {
+        "key": spinup_key(cfg),
+        "stationarity": check,
+        "samples": samples,
+        "wall_clock_s": time.perf_counter() - started,
+        "threads": torch.get_num_threads(),
+    }
+
+
+def _append_sample(samples: dict[str, list[float]], solver: RayleighBenardSolver) -> None:
+    observed = solver.observables()
+    samples["time"].append(observed["time"])
+    for name in SAMPLED:
+        samples[name].append(observed[name])
+
+
+def stationarity(times: list[float], kinetic_energy: list[float], spinup: float) -> dict:
+    """When the spin-up's transient ended, from its kinetic-energy time series.
+
+    The large-scale circulation builds up slowly after the first plumes: the kinetic energy
+    ``<|u|^2>/2`` is the slowest observable to settle (Nu only fluctuates about its mean).
+    The reference is its mean over the last ``REFERENCE_WINDOW_FF`` free-fall times; the
+    transient is over at ``t*``, the start of the earliest ``STATIONARY_WINDOW_FF`` window
+    (counted back from the end) from which on every window's mean lies within
+    ``STATIONARY_TOLERANCE`` of the reference. The criterion is *met* when at least one whole
+    window before the reference interval already agrees, i.e. ``t* <= spinup - 30``.
+    """
+    reference = _window_mean(times, kinetic_energy, spinup - REFERENCE_WINDOW_FF, spinup)
+    windows, settled_from = [], spinup
+    end = spinup
+    while end - STATIONARY_WINDOW_FF >= -1e-9:
+        mean = _window_mean(times, kinetic_energy, end - STATIONARY_WINDOW_FF, end)
+        within = abs(mean - reference) <= STATIONARY_TOLERANCE * abs(reference)
+        windows.append({"from": end - STATIONARY_WINDOW_FF, "to": end, "kinetic_energy": mean})
+        if not within:
+            break
+        settled_from = end - STATIONARY_WINDOW_FF
+        end -= STATIONARY_WINDOW_FF
+    met = settled_from <= spinup - REFERENCE_WINDOW_FF - STATIONARY_WINDOW_FF + 1e-9
+    return {
+        "met": met,
+        "settled_from": settled_from,
+        "reference_kinetic_energy": reference,
+        "windows": windows[::-1],
+        "rule": (
+            f"the mean kinetic energy of every {STATIONARY_WINDOW_FF:g}-ff window after "
+            f"t*={settled_from:g} lies within {STATIONARY_TOLERANCE:.0%} of its mean over the "
+            f"last {REFERENCE_WINDOW_FF:g} ff; met when t* <= spin-up - "
+            f"{REFERENCE_WINDOW_FF + STATIONARY_WINDOW_FF:g}"
+        ),
+    }
+
+
+def _window_mean(times: list[float], values: list[float], start: float, end: float) -> float:
+    inside = [v for t, v in zip(times, values, strict=True) if start - 1e-9 < t <= end + 1e-9]
+    return statistics.fmean(inside) if inside else math.nan
+
+
+def record_chunks(
+    cfg: RecordedRayleighBenardConfig,
+    solver: RayleighBenardSolver,
+    partial: Path,
+    state: dict[str, Any],
+    bar: tqdm,
+) -> None:
+    """Record the snapshots from ``state["next_snapshot"]`` on, one chunk file at a time.
+
+    In each chunk two probes of the solver's full-resolution field are kept for
+    :func:`interpolation_error`: at the chunk's middle snapshot and half an interval later.
+    """
+    per_chunk = max(1, round(CHUNK_FF / cfg.interval))
+    while state["next_snapshot"] < cfg.snapshots:
+        started = time.perf_counter()
+        first = state["next_snapshot"]
+        count = min(per_chunk, cfg.snapshots - first)
+        chunk, probes = _record_chunk(cfg, solver, first, count, state["samples"], bar)
+        state["wall_clock_s"] += time.perf_counter() - started
+        _save_chunk(partial, state, first, count, chunk, probes, solver)
+
+
+def _record_chunk(
+    cfg: RecordedRayleighBenardConfig,
+    solver: RayleighBenardSolver,
+    first: int,
+    count: int,
+    samples: dict[str, list[float]],
+    bar: tqdm,
+) -> tuple[dict[str, Tensor], list[dict[str, Any]]]:
+    factor = cfg.resolution // cfg.stored_resolution
+    dtype = STORED_DTYPES[cfg.stored_dtype]
+    ny, nx = cfg.stored_resolution, cfg.shape[1] // factor
+    velocity = torch.empty(count, 2, ny, nx, dtype=dtype)  # free-fall units
+    temperature = torch.empty(count, ny, nx, dtype=dtype)
+    probes = []
+    probe_at = first + count // 2
+    for c in range(count):
+        snapshot = first + c
+        solver.advance_to(cfg.spinup + snapshot * cfg.interval)
+        velocity[c] = downsample(solver.velocity_ff(), factor).cpu()
+        temperature[c] = downsample(solver.temperature(), factor).cpu()
+        _append_sample(samples, solver)
+        if snapshot == probe_at:
+            probes.append(_probe(solver, snapshot, 0.0))
+            if snapshot + 1 < cfg.snapshots:
+                solver.advance_to(cfg.spinup + (snapshot + 0.5) * cfg.interval)
+                probes.append(_probe(solver, snapshot, 0.5))
+        bar.update(cfg.spinup + snapshot * cfg.interval - bar.n)
+        bar.set_postfix_str(f"Nu={samples['nusselt_hot'][-1]:.1f}", refresh=False)
+    return {"velocity": velocity, "temperature": temperature}, probes
+
+
+def _probe(solver: RayleighBenardSolver, snapshot: int, fraction: float) -> dict[str, Any]:
+    """The solver's full field (float32, free-fall units) at ``snapshot + fraction`` intervals."""
+    return {
+        "snapshot": snapshot,
+        "fraction": fraction,
+        "velocity": solver.velocity_ff().float().cpu(),
+        "temperature": solver.temperature().float().cpu(),
+    }
+
+
+def _save_chunk(
+    partial: Path,
+    state: dict[str, Any],
+    first: int,
+    count: int,
+    chunk: dict[str, Tensor],
+    probes: list[dict[str, Any]],
+    solver: RayleighBenardSolver,
+) -> None:
+    """Chunk, probes and solver state first, then ``progress.json`` names them: a crash at any
+    point leaves a progress file whose every file is intact."""
+    chunk_record = write_verified(partial / f"chunk-{first:07d}.pt", chunk)
+    state["chunks"].append({**chunk_record, "first": first, "count": count})
+    for probe in probes:
+        name = f"probe-{probe['snapshot']:07d}-{probe['fraction']:.2f}.pt"
+        record = write_verified(partial / name, probe)
+        state["probes"].append({**record, "snapshot": probe["snapshot"]})
+    old_state = state["state"]
+    state["state"] = write_verified(partial / f"state-{first + count:07d}.pt", solver.state_dict())
+    state["next_snapshot"] = first + count
+    write_json_atomic(partial / "progress.json", state)
+    if old_state is not None and old_state["file"] != state["state"]["file"]:
+        (partial / old_state["file"]).unlink(missing_ok=True)
+
+
+def downsample(field: Tensor, factor: int) -> Tensor:
+    """``[..., ny, nx]`` -> ``[..., ny/f, nx/f]``: the bilinear value at each coarse node.
+
+    Coarse node ``J`` sits at ``(J + 1/2) f h`` (fine spacing ``h``), half-way between fine
+    nodes ``f J + f/2 - 1`` and ``f J + f/2``: the mean of those 2 x 2 fine nodes.
+    """
+    if factor == 1:
+        return field.clone()
+    *_, ny, nx = field.shape
+    blocks = field.unflatten(-1, (nx // factor, factor)).unflatten(-3, (ny // factor, factor))
+    middle = slice(factor // 2 - 1, factor // 2 + 1)
+    return blocks[..., middle, :, middle].mean(dim=(-3, -1))
+
+
+# --------------------------------------------------------------------------------- write
+def write_recording(
+    cfg: RecordedRayleighBenardConfig, path: Path, partial: Path, state: dict[str, Any]
+) -> dict[str, Any]:
+    """Join the chunks into ``path`` and write its metadata (the JSON marks it complete)."""
+    started = time.perf_counter()
+    chunks = [read_verified(partial / record["file"], record) for record in state["chunks"]]
+    velocity = torch.cat([chunk["velocity"] for chunk in chunks])  # [S, 2, ny, nx]
+    temperature = torch.cat([chunk["temperature"] for chunk in chunks])  # [S, ny, nx]
+    times = cfg.interval * torch.arange(cfg.snapshots, dtype=torch.float64)
+    content = {
+        "key": recording_key(cfg),
+        "times": times,
+        "velocity": velocity,
+        "temperature": temperature,
+    }
+    file_record = write_verified(path, content)
+    del chunks
+    probes = [read_verified(partial / record["file"], record) for record in state["probes"]]
+    samples = state["samples"]
+    u_rms = math.sqrt(2 * statistics.fmean(samples["kinetic_energy"]))
+    stored = RecordedFlow(velocity, temperature, times)
+    meta = {
+        "name": path.stem,
+        "key": content["key"],
+        "file": file_record,
+        "size_mib": file_record["bytes"] / 2**20,
+        "snapshots": cfg.snapshots,
+        "interval_ff": cfg.interval,
+        "duration_ff": cfg.recording_duration,
+        "stored_shape": list(velocity.shape[2:]),
+        "time_origin": "snapshot 0 is the end of the spin-up, at t_ff = spinup of the run",
+        "nusselt": _mean_std(samples, ("nusselt_hot", "nusselt_cold", "nusselt_volume")),
+        "reynolds": _mean_std(samples, ("reynolds",))["reynolds"],
+        "u_rms": u_rms,
+        "max_speed": stored.max_speed,
+        "windows": window_means(samples, cfg.spinup, cfg.recording_duration),
+        "interpolation_error": interpolation_error(stored, probes, u_rms, cfg.interval),
+        "spinup": {k: v for k, v in state["spinup"].items() if k != "samples"},
+        "wall_clock_s": {
+            "spinup": state["spinup"]["wall_clock_s"],
+            "recording": state["wall_clock_s"] + time.perf_counter() - started,
+        },
+        "threads": torch.get_num_threads(),
+        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+    wall = meta["wall_clock_s"]
+    wall["total"] = wall["spinup"] + wall["recording"]
+    write_json_atomic(metadata_path(path), meta)
+    return meta
+
+
+def _mean_std(samples: dict[str, list[float]], names: Iterable[str]) -> dict[str, dict]:
+    return {
+        name: {"mean": statistics.fmean(samples[name]), "std": statistics.pstdev(samples[name])}
+        for name in names
+    }
+
+
+def window_means(samples: dict[str, list[float]], spinup: float, duration: float) -> dict:
+    """Means of the observables over consecutive ``STATIONARY_WINDOW_FF`` windows of the
+    recording (times since its start), and the relative drift of the kinetic energy from the
+    first window to the last: how stationary the recorded flow is."""
+    times = [t - spinup for t in samples["time"]]
+    count = max(1, math.floor(duration / STATIONARY_WINDOW_FF + 1e-9))
+    width = duration / count
+    windows = []
+    for k in range(count):
+        start, end = k * width, (k + 1) * width
+        means = {name: _window_mean(times, samples[name], start, end) for name in SAMPLED}
+        windows.append({"from": start, "to": end, **means})
+    energy = [w["kinetic_energy"] for w in windows]
+    mean = statistics.fmean(samples["kinetic_energy"])
+    return {"windows": windows, "kinetic_energy_drift": (energy[-1] - energy[0]) / mean}
+
+
+def interpolation_error(
+    stored: RecordedFlow, probes: list[dict[str, Any]], u_rms: float, interval: float
+) -> dict[str, Any]:
+    """Error of the stored recording against the solver's full-resolution field.
+
+    For each probe (the solver's field at snapshot ``s`` or at ``s + 1/2`` interval),
+    ``ERROR_POINTS`` uniformly random points of the domain are read from the stored recording
+    at that time and from the probe field (bilinear on the full lattice, same wall treatment).
+    Reported: ``|u_stored - u_full|`` as RMS, 99th percentile and maximum over the points, as a
+    fraction of ``u_rms``; the same for ``T`` in units of the wall difference; separately at
+    snapshot times (spatial downsampling and the stored dtype only) and half-way between
+    (plus the linear interpolation in time).
+    """
+    if not probes:
+        return {}
+    reference = RecordedFlow(
+        torch.stack([p["velocity"] for p in probes]),
+        torch.stack([p["temperature"] for p in probes]),
+        torch.arange(len(probes), dtype=torch.float64),
+    )
+    generator = torch.Generator().manual_seed(0)
+    result: dict[str, Any] = {"points_per_probe": ERROR_POINTS, "u_rms": u_rms}
+    for label, fraction in (("at_snapshots", 0.0), ("between_snapshots", 0.5)):
+        chosen = [i for i, p in enumerate(probes) if p["fraction"] == fraction]
+        if not chosen:
+            continue
+        frame = torch.tensor(chosen).float().repeat_interleave(ERROR_POINTS)  # [P M]
+        snapshot = torch.tensor([probes[i]["snapshot"] for i in chosen])
+        t_stored = ((snapshot + fraction) * interval).repeat_interleave(ERROR_POINTS)
+        pos = torch.rand(frame.numel(), 2, generator=generator) * torch.tensor(
+            [stored.length, stored.height]
+        )
+        du = (stored.velocity(pos, t_stored) - reference.velocity(pos, frame)).norm(dim=-1)
+        dtemp = (stored.temperature(pos, t_stored) - reference.temperature(pos, frame)).abs()
+        result[label] = {
+            "probes": len(chosen),
+            "velocity_rms": float(du.square().mean().sqrt()) / u_rms,
+            "velocity_p99": float(du.quantile(0.99)) / u_rms,
+            "velocity_max": float(du.max()) / u_rms,
+            "temperature_rms": float(dtemp.square().mean().sqrt()),
+            "temperature_p99": float(dtemp.quantile(0.99)),
+        }
+    return result
