@@ -12,6 +12,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
+from torch._functorch import config as functorch_config
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
@@ -44,9 +45,9 @@ class SACConfig:
     # How an update runs (none changes what it computes beyond float rounding; each is
     # deterministic for a seed on the CPU). Measured by `python -m migration.bench sac`.
     fused_adam: bool = True  # Adam's fused kernel: one pass over each parameter per step
-    # torch.compile the loss and its backward. Off: with torch 2.13 on an AVX-512 CPU the
-    # compiled update is slower than the eager one (the ReLU backward masks it stores as bool
-    # are written element by element); worth trying on other machines and on CUDA.
+    # torch.compile the loss and its backward. Off: on this 2-core AVX-512 CPU (torch 2.13) the
+    # compiled update is at best a few % faster than the eager one and takes tens of seconds
+    # to compile (docs/benchmarks.md); worth trying on other machines and on CUDA.
     compile: bool = False
 
     def check(self, prefix: str = "agent") -> None:
@@ -227,7 +228,12 @@ def make_update(
 
 
 def _compiled_total_loss(loss: SACLoss):
-    """``batch -> (total loss, logged values)`` under ``torch.compile``."""
+    """``batch -> (total loss, logged values)`` under ``torch.compile``.
+
+    Compiled with AOTAutograd's aggressive recomputation: by default its partitioner saves the
+    ReLU masks for the backward as bool tensors, and the code Inductor writes for bool stores
+    on an AVX-512 CPU (torch 2.13) made the compiled update slower than the eager one.
+    """
 
     @torch.compile(dynamic=False)
     def total_loss(batch: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
@@ -235,4 +241,8 @@ def _compiled_total_loss(loss: SACLoss):
         total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
         return total, out.select(*LOGGED_KEYS).detach()
 
-    return total_loss
+    def recomputing(batch: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
+        with functorch_config.patch(aggressive_recomputation=True):
+            return total_loss(batch)
+
+    return recomputing

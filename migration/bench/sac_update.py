@@ -186,9 +186,10 @@ def main(argv: list[str] | None = None) -> None:
     for threads in map(int, args.threads.split(",")):
         for width in map(int, args.widths.split(",")):
             for batch_size in map(int, args.batches.split(",")):
-                records += measure(width, batch_size, threads, modes, args.rounds, args.updates)
-                for record in records[-len(modes) :]:
+                group = measure(width, batch_size, threads, modes, args.rounds, args.updates)
+                for record in group:
                     print(record, flush=True)
+                records += group
     print()
     report(records, args.json)
 
