@@ -75,3 +75,13 @@ def test_an_interrupted_run_leaves_its_results_so_far(tmp_path):
     rows = (tmp_path / "timeseries.csv").read_text().splitlines()
     assert len(rows) >= 3 and rows[0].startswith("time,")
     assert not list(tmp_path.glob(".*.tmp"))  # no half-written file left behind
+
+
+def test_a_refused_simulation_leaves_no_folder(tmp_path):
+    out = tmp_path / "run"
+    run = simulate(out, *TINY, "flow.compile=false", "flow.duration=inf", timeout=60)
+    assert run.returncode == 2
+    assert run.stderr.strip().splitlines()[-1] == (
+        "error: flow.duration=inf is not allowed: a finite number"
+    )
+    assert not out.exists()
