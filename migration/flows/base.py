@@ -43,6 +43,10 @@ class Flow(nn.Module):
         """Fluid temperature at N points, shape ``[N]``; flows without one have none."""
         raise NotImplementedError(f"{type(self).__name__} has no temperature field")
 
+    def advance(self, dt: float) -> None:
+        """Move a flow that evolves by itself (a live solver) on by ``dt``, once per step of
+        the agents; a flow given as a function of time ignores it."""
+
     def inside(self, pos: torch.Tensor) -> torch.Tensor:
         """Whether each of N positions ``[N, 2]`` lies in the closed domain; bool ``[N]``."""
         x, y = pos.unbind(-1)

@@ -49,12 +49,15 @@ from tqdm import tqdm
 
 from migration.atomic import write_json_atomic
 from migration.checks import ConfigError, require
+from migration.flows.base import Flow
 from migration.flows.lbm import RayleighBenardSolver
 from migration.flows.lbm.rb_schema import RayleighBenardConfig, validate
+from migration.flows.live import LiveFlow
 from migration.flows.recording import (
     STORED_DTYPES,
     CorruptRecording,
     RecordedFlow,
+    downsample,
     key_name,
     load_recording,
     metadata_path,
@@ -68,6 +71,7 @@ from migration.flows.recording import (
 
 MAX_SNAPSHOTS = 1_000_000
 UNITS = ("lattice", "free_fall")
+MODES = ("recorded", "live")
 
 
 # --------------------------------------------------------------------------------- config
@@ -87,6 +91,9 @@ class RecordedRayleighBenardConfig(RayleighBenardConfig):
     stored_dtype: str = "float16"  # "float16" or "float32"
     cache_dir: str = "outputs/recordings"  # where recordings are found or produced
     recording_path: str | None = None  # a recording file to use instead; its key must match
+    # "recorded": agents read the recording; "live": they ride the solver as it steps, all
+    # agents sharing one flow (migration.flows.live; meant for a GPU, flow.device=cuda)
+    mode: str = "recorded"
     # The unit of the velocities and times the agent sees (env.propel_max, dt, t_max, ...):
     # "lattice" reads them as the paper does, in lattice units of a solver run at lattice_mach
     # (velocity unit k U with k = lattice_mach / sqrt(3), time unit H / (k U)); "free_fall" in
@@ -156,6 +163,7 @@ class RecordedRayleighBenardConfig(RayleighBenardConfig):
         )
         require(self.units in UNITS, f"{prefix}.units", self.units, f"one of {sorted(UNITS)}")
         finite_in("lattice_mach", 1e-6, 0.3, "a Mach number in (0, 0.3]")
+        require(self.mode in MODES, f"{prefix}.mode", self.mode, f"one of {sorted(MODES)}")
 
     @property
     def velocity_scale(self) -> float:
@@ -163,17 +171,21 @@ class RecordedRayleighBenardConfig(RayleighBenardConfig):
         return self.lattice_mach / math.sqrt(3) if self.units == "lattice" else 1.0
 
     @property
-    def time_span(self) -> float:
-        """The recording's duration in the agent's time unit, ``recording_duration / k``."""
-        return self.recording_duration / self.velocity_scale
+    def time_span(self) -> float | None:
+        """The recording's duration in the agent's time unit, ``recording_duration / k``; None
+        for a live flow, which runs as long as the agents do."""
+        return self.recording_duration / self.velocity_scale if self.mode == "recorded" else None
 
     @property
     def snapshots(self) -> int:
         """Number of stored snapshots, at times ``0, interval, ..., recording_duration``."""
         return round(self.recording_duration / self.interval) + 1
 
-    def build(self, device: str | torch.device = "cpu", progress: bool = True) -> RecordedFlow:
-        """Find or produce the recording (:func:`ensure_recording`), load it."""
+    def build(self, device: str | torch.device = "cpu", progress: bool = True) -> Flow:
+        """Find or produce the recording (:func:`ensure_recording`), load it; in live mode, the
+        solver after its (cached) spin-up as a :class:`LiveFlow`."""
+        if self.mode == "live":
+            return live_flow(self, progress)
         path = ensure_recording(self, progress=progress)
         return load_recording(path, self.velocity_scale, device, expected_key=recording_key(self))
 
@@ -188,6 +200,17 @@ SAMPLED = ("nusselt_hot", "nusselt_cold", "nusselt_volume", "reynolds", "kinetic
 
 
 # --------------------------------------------------------------------------------- public
+def live_flow(cfg: RecordedRayleighBenardConfig, progress: bool = True) -> Flow:
+    """The solver of ``cfg`` brought to the end of its spin-up (cached like a recording's),
+    as a flow the agents ride as it steps."""
+    cfg.check()
+    solver = RayleighBenardSolver(cfg)
+    bar = tqdm(total=cfg.spinup, desc="spin-up", unit="ff", disable=not progress)
+    with bar:
+        ensure_spinup(cfg, solver, writable_cache_dir(cfg.cache_dir), bar)
+    return LiveFlow(solver, cfg.velocity_scale, cfg.stored_resolution)
+
+
 def ensure_recording(cfg: RecordedRayleighBenardConfig, progress: bool = True) -> Path:
     """Find or produce the recording of ``cfg``; return the path of its verified ``.pt`` file.
 
@@ -531,20 +554,6 @@ def _save_chunk(
     write_json_atomic(partial / "progress.json", state)
     if old_state is not None and old_state["file"] != state["state"]["file"]:
         (partial / old_state["file"]).unlink(missing_ok=True)
-
-
-def downsample(field: Tensor, factor: int) -> Tensor:
-    """``[..., ny, nx]`` -> ``[..., ny/f, nx/f]``: the bilinear value at each coarse node.
-
-    Coarse node ``J`` sits at ``(J + 1/2) f h`` (fine spacing ``h``), half-way between fine
-    nodes ``f J + f/2 - 1`` and ``f J + f/2``: the mean of those 2 x 2 fine nodes.
-    """
-    if factor == 1:
-        return field.clone()
-    *_, ny, nx = field.shape
-    blocks = field.unflatten(-1, (nx // factor, factor)).unflatten(-3, (ny // factor, factor))
-    middle = slice(factor // 2 - 1, factor // 2 + 1)
-    return blocks[..., middle, :, middle].mean(dim=(-3, -1))
 
 
 # --------------------------------------------------------------------------------- write

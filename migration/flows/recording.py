@@ -204,6 +204,20 @@ def load_recording(
     return flow.to(device)
 
 
+def downsample(field: Tensor, factor: int) -> Tensor:
+    """``[..., ny, nx]`` -> ``[..., ny/f, nx/f]``: the bilinear value at each coarse node.
+
+    Coarse node ``J`` sits at ``(J + 1/2) f h`` (fine spacing ``h``), half-way between fine
+    nodes ``f J + f/2 - 1`` and ``f J + f/2``: the mean of those 2 x 2 fine nodes.
+    """
+    if factor == 1:
+        return field.clone()
+    *_, ny, nx = field.shape
+    blocks = field.unflatten(-1, (nx // factor, factor)).unflatten(-3, (ny // factor, factor))
+    middle = slice(factor // 2 - 1, factor // 2 + 1)
+    return blocks[..., middle, :, middle].mean(dim=(-3, -1))
+
+
 # --------------------------------------------------------------------------------- flow
 class RecordedFlow(Flow):
     """A flow read from ``S`` stored snapshots on a uniform grid of cell-centred nodes.

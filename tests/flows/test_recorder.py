@@ -21,6 +21,7 @@ from migration.flows.recorder import RecordedRayleighBenardConfig
 from migration.flows.recording import (
     CorruptRecording,
     RecordedFlow,
+    downsample,
     load_recording,
     metadata_path,
     read_recording,
@@ -61,7 +62,7 @@ def test_a_recording_holds_the_solver_fields_after_the_spinup(produced):
     solver.advance_to(cfg.spinup + 3 * cfg.interval)
     torch.testing.assert_close(
         content["velocity"][3].float(),
-        recorder.downsample(solver.velocity_ff(), 2),
+        downsample(solver.velocity_ff(), 2),
         atol=2e-3 * float(solver.velocity_ff().abs().max()),
         rtol=1e-3,
     )
@@ -91,7 +92,7 @@ def test_a_present_recording_is_found_not_produced_again(produced, monkeypatch):
 def test_downsampling_keeps_the_value_at_each_coarse_node():
     y, x = torch.meshgrid(torch.arange(8) + 0.5, torch.arange(16) + 0.5, indexing="ij")
     linear = 3 * x - 2 * y  # exact under bilinear interpolation
-    coarse = recorder.downsample(linear, 4)
+    coarse = downsample(linear, 4)
     yc, xc = torch.meshgrid(4 * (torch.arange(2) + 0.5), 4 * (torch.arange(4) + 0.5), indexing="ij")
     torch.testing.assert_close(coarse, 3 * xc - 2 * yc)
 
