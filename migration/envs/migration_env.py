@@ -345,6 +345,7 @@ class MigrationEnv(EnvBase):
         reward, outcome = self.reward(pos, new_pos, new_t, u_propel, u_fluid, goal)
         terminated = (outcome == ARRIVED) | (outcome == LEFT_DOMAIN)
         truncated = outcome == TIMED_OUT
+        self.flow.advance(task.dt)  # a live flow steps with the agents; others ignore it
         new_u_fluid = self.flow.velocity(new_pos, (offset + new_t).squeeze(-1))
         return dict(
             observation=self._observe(new_pos, new_t, new_u_fluid, offset + new_t, goal),
