@@ -237,6 +237,7 @@ class TrainingState:
                 "buffer": {"dir": buffer_dir.name, **saved_buffer},
                 "observation_size": self.env.observation_size,
                 "config": OmegaConf.to_container(OmegaConf.structured(config)),
+                "hydra_files": run.hydra_files(),
             },
         )
         checkpoint_step("last.pt committed")

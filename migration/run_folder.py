@@ -155,6 +155,20 @@ class RunFolder:
     def has_checkpoint(self) -> bool:
         return self.last.is_file()
 
+    def hydra_files(self) -> dict[str, str]:
+        """The text of each file Hydra wrote into ``.hydra/`` when the run started (its
+        config, overrides and Hydra's own settings), which every checkpoint keeps."""
+        folder = self.config_yaml.parent
+        return {p.name: p.read_text() for p in sorted(folder.glob("*.yaml")) if p.is_file()}
+
+    def put_back_hydra_files(self) -> bool:
+        """Write back the ``.hydra/`` files kept in ``last.pt`` over those a refused start's
+        Hydra wrote (it writes them before any check can run); False if it kept none."""
+        kept = load_checkpoint(self.last).get("hydra_files")
+        for name, text in (kept or {}).items():
+            write_text_atomic(self.config_yaml.parent / name, text)
+        return bool(kept)
+
     def final_checkpoint(self, cfg: schema.TrainConfig) -> str:
         """The policy the run's training ended on (see :func:`final_checkpoint`)."""
         return final_checkpoint(cfg.train.stop_when_solved, self.checkpoint(SOLVED).is_file())

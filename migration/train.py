@@ -347,12 +347,13 @@ def checked_config(cfg: DictConfig, run: RunFolder) -> schema.TrainConfig:
             config.resume,
             f"the output folder, not {run.root}: a resumed run writes into its own folder",
         )
-    else:
+    elif run.has_checkpoint():  # Hydra has written this start's .hydra/ files over the run's
+        kept = "its .hydra/ files put back" if run.put_back_hydra_files() else "an older run"
         require(
-            not run.has_checkpoint(),
+            False,
             "hydra.run.dir",
             str(run.root),
-            "a folder holding no training run (continue that one with resume=<folder>)",
+            f"a folder holding no training run ({kept}; continue it with resume=<folder>)",
         )
     schema.validate(config)
     return config

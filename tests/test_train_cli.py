@@ -227,10 +227,15 @@ def test_a_fresh_run_into_a_folder_holding_a_run_is_refused(tiny_run, tmp_path):
     run_dir = tmp_path / "copy"
     shutil.copytree(tiny_run, run_dir)
     last = (run_dir / "checkpoints" / "last.pt").read_bytes()
-    result = run_module("migration.train", *TINY_TRAIN, f"hydra.run.dir={run_dir}", timeout=60)
+    config = (run_dir / ".hydra" / "config.yaml").read_text()
+    result = run_module(
+        "migration.train", *TINY_TRAIN, "seed=3", f"hydra.run.dir={run_dir}", timeout=60
+    )
     assert result.returncode == 2
     assert "hydra.run.dir=" in result.stderr and "holding no training run" in result.stderr
     assert (run_dir / "checkpoints" / "last.pt").read_bytes() == last
+    # Hydra wrote this start's config over the run's before any check ran; it is put back
+    assert (run_dir / ".hydra" / "config.yaml").read_text() == config
 
 
 def test_a_failed_job_of_a_sweep_is_recorded_and_the_sweep_goes_on(tmp_path):
