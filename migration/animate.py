@@ -10,7 +10,6 @@ as ``animation.gif`` (matplotlib's PillowWriter) into the checkpoint's evaluatio
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import tempfile
 from pathlib import Path
@@ -33,8 +32,7 @@ DPI = 80  # 960 x 340 pixels a frame
 
 def frame_steps(steps: int, max_frames: int) -> np.ndarray:
     """The step indices drawn, from 0 to ``steps`` (the last always), at most ``max_frames``."""
-    stride = max(1, math.ceil((steps + 1) / max_frames))
-    return np.unique(np.append(np.arange(0, steps + 1, stride), steps))
+    return np.unique(np.linspace(0, steps, min(max_frames, steps + 1)).round().astype(int))
 
 
 def make_animation(
