@@ -35,6 +35,19 @@ CHECKPOINT_FORMAT = "migration-checkpoint-v1"
 DIGEST = "content_sha256"  # a checkpoint's digest of its own content (absent in older ones)
 
 
+# What last.pt holds besides its format and digest (best.pt and solved.pt hold a policy).
+TRAINING_STATE_KEYS = (
+    "actor",
+    "loss",
+    "optimizers",
+    "progress",
+    "rng",
+    "env_state",
+    "buffer",
+    "observation_size",
+)
+
+
 class CheckpointError(ValueError):
     """A file that is not one of our checkpoints, one that does not match what was recorded
     when it was written, or one from another configuration."""
@@ -250,6 +263,9 @@ class TrainingState:
         killed run wrote beyond it; returns the torch RNG state to set once the collector is
         built (its construction draws random numbers)."""
         saved = load_checkpoint(run.last)
+        missing = [key for key in TRAINING_STATE_KEYS if key not in saved]
+        if missing:
+            raise CheckpointError(f"{run.last} is not a training state: it has no {missing}")
         if saved["observation_size"] != self.env.observation_size:
             raise CheckpointError(
                 f"the checkpoint's observation has {saved['observation_size']} entries, "

@@ -343,3 +343,13 @@ def test_sigterm_in_the_final_evaluation_exits_in_one_line_and_resumes(killed_ru
         f"resume with: python -m migration.train resume={runs['sigterm']}"
     ]
     assert_same(outcome(runs["sigterm"]), outcome(runs["reference"]))
+
+
+def test_a_policy_checkpoint_in_place_of_the_training_state_is_refused(tiny_run, tmp_path):
+    from migration import train as training
+
+    run = copy_run(tiny_run, tmp_path)
+    shutil.copy(run / "checkpoints" / "best.pt", run / "checkpoints" / "last.pt")
+    cfg = RunFolder(run).load_config()
+    with pytest.raises(CheckpointError, match="is not a training state"):
+        training.train(cfg, run, resume=True)
