@@ -53,6 +53,7 @@ METRIC_COLUMNS = (
     "angle_correlation",
     "angle_correlation_circular",
 )
+FINAL = "final"  # eval_dir(FINAL, FINAL): the evaluation folder of the final policy, eval/
 BOOTSTRAP_SAMPLES = 2000
 CONFIDENCE = 0.95
 
@@ -112,16 +113,17 @@ def read_job(number: int, folder: Path, overrides: dict[str, str]) -> Job:
             key.lstrip("+"): o.get_value_element_as_str()
             for key, o in _parse(list(OmegaConf.load(own))).items()
         }
-    failed, metrics = folder / "failed.json", RunFolder.metrics_json(folder / "eval")
+    run = RunFolder(folder)
+    metrics = run.metrics_json(run.eval_dir(FINAL, FINAL))  # eval/: of the policy training ended on
     if not folder.is_dir():
         job.note = "no job folder"
     elif metrics.is_file():
         job.metrics = json.loads(metrics.read_text())
-    elif failed.is_file():
-        job.note = json.loads(failed.read_text()).get("error", "failed")
+    elif run.failed_json.is_file():
+        job.note = json.loads(run.failed_json.read_text()).get("error", "failed")
     else:
-        job.note = "no eval/metrics.json"
-    job.evaluations = read_evaluations(RunFolder(folder).evaluations_csv)
+        job.note = f"no {metrics.relative_to(folder)}"
+    job.evaluations = read_evaluations(run.evaluations_csv)
     return job
 
 
