@@ -417,8 +417,8 @@ def write_evaluation(
         return metrics
     if over_pairs:
         ratios = [energy_ratio(evaluation, i) for i in range(len(evaluation.smart))]
-        plots.save_figures(out, plots.pairs_figures(evaluation.flow, evaluation.smart,
-                                                    evaluation.naive, ratios))  # fmt: skip
+        figures = plots.pairs_figures(evaluation.flow, evaluation.smart, evaluation.naive, ratios)
+        plots.save_figures(out, figures)
         return metrics
     case = cases()[cfg.flow.name]
     if case.figures is not None:

@@ -338,8 +338,9 @@ def figure_sweep_energy_ratio(
     high = np.array([g["energy_ratio_iqm_ci_high"] for g, h in zip(groups, has, strict=True) if h])
     if len(iqm):
         xs = x[np.array(has)]
-        ax.errorbar(xs, iqm, yerr=[iqm - low, high - iqm], fmt="s-", color="tab:blue",
-                    capsize=4, label="IQM over seeds, 95 % CI")  # fmt: skip
+        error = [iqm - low, high - iqm]
+        label = "IQM over seeds, 95 % CI"
+        ax.errorbar(xs, iqm, yerr=error, fmt="s-", color="tab:blue", capsize=4, label=label)
     ax.axhline(1.0, color="tab:red", ls=":", label="naive agent")
     ax.plot([], [], "o", color="0.6", ms=4, label="a seed")
     if numeric and len(x) and x.min() > 0 and x.max() >= 10 * x.min():
