@@ -149,8 +149,9 @@ class RunFolder:
         return schema.typed_config(OmegaConf.load(self.config_yaml))
 
     def remove_if_unused(self) -> None:
-        """Remove the folder if it holds nothing but Hydra's ``.hydra/`` (a refused start)."""
-        remove_if_unused(self.root, {".hydra"})
+        """Remove the folder if it holds nothing but Hydra's ``.hydra/`` and the writer lock
+        (a refused or interrupted start)."""
+        remove_if_unused(self.root, {".hydra", self.lock_file.name})
 
     def has_checkpoint(self) -> bool:
         return self.last.is_file()

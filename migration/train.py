@@ -310,9 +310,13 @@ def main(cfg: DictConfig) -> dict[str, Any] | None:
             with run.writer_lock():
                 metrics = train(config, run.root, resume=bool(config.resume))
     except Interrupted as stop:
-        resume = f"resume with: python -m migration.train resume={run.root}"
-        kept = f"its last checkpoint is whole; {resume}" if run.has_checkpoint() else "no work"
-        print(f"{stop}: stopped before the run was complete; {kept}", file=sys.stderr)
+        if run.has_checkpoint():
+            resume = f"resume with: python -m migration.train resume={run.root}"
+            print(f"{stop}: stopped before the run was complete; its last checkpoint is whole; "
+                  f"{resume}", file=sys.stderr)  # fmt: skip
+        else:
+            run.remove_if_unused()
+            print(f"{stop}: stopped before any checkpoint; nothing to resume", file=sys.stderr)
         sys.exit(128 + stop.signum)
     except (ConfigError, CheckpointError, TrainingError, RunFolderBusy, FileNotFoundError) as error:
         if debug:

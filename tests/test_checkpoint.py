@@ -205,15 +205,16 @@ SAVE_STEPS = ["buffer written", "last.pt written", "last.pt committed", "old buf
 KILLED = 86  # the exit status of a process killed at a step
 
 # Runs `migration.train` in forked children of one interpreter (imports paid once): each child
-# replaces `checkpoint_step` to exit at the given step, or sends itself SIGTERM during the final
-# evaluation, then the folder is resumed. Prints the exit statuses as JSON.
+# replaces `checkpoint_step` to exit at the given step, or sends itself SIGTERM in the setup or
+# the final evaluation, then the folder is resumed. Prints the exit statuses as JSON.
 DRIVER = """
 import json, os, runpy, signal, sys
+import migration.build as build
 import migration.checkpoint as checkpoint
 import migration.evaluate as evaluation
 import migration.train  # imported once, run afresh as __main__ in each child
 
-def child(argv, kill=None, sigterm_in_final_eval=False):
+def child(argv, kill=None, sigterm=None):
     pid = os.fork()
     if pid:
         return os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
@@ -227,12 +228,14 @@ def child(argv, kill=None, sigterm_in_final_eval=False):
                 if len(seen) == occurrence:
                     os._exit(plan["killed"])
             checkpoint.checkpoint_step = kill_here
-        if sigterm_in_final_eval:
-            evaluate = evaluation.evaluate_run
-            def evaluate_run(*args):
+        if sigterm:  # sent to itself on entering the final evaluation, or the setup
+            module, name = (evaluation, "evaluate_run") if sigterm == "final eval" else (
+                build, "make_flow")
+            original = getattr(module, name)
+            def signalled(*args):
                 os.kill(os.getpid(), signal.SIGTERM)
-                return evaluate(*args)
-            evaluation.evaluate_run = evaluate_run
+                return original(*args)
+            setattr(module, name, signalled)
         sys.argv = ["migration/train.py", *argv]
         runpy.run_module("migration.train", run_name="__main__", alter_sys=True)
         code = 0
@@ -245,7 +248,7 @@ plan = json.loads(sys.argv[1])
 codes = {}
 for name, spec in plan["runs"].items():
     first = child([*plan["overrides"], f"hydra.run.dir={spec['dir']}"], spec.get("kill"),
-                  spec.get("sigterm", False))
+                  spec.get("sigterm"))
     codes[name] = [first]
     if spec.get("resume"):
         codes[name].append(child([f"resume={spec['dir']}"]))
@@ -292,7 +295,8 @@ def killed_runs(tmp_path_factory):
     for step in SAVE_STEPS:
         name = step.replace(" ", "_")
         runs[name] = {"dir": str(root / name), "kill": [step, 2], "resume": True}
-    runs["sigterm"] = {"dir": str(root / "sigterm"), "sigterm": True, "resume": True}
+    runs["sigterm"] = {"dir": str(root / "sigterm"), "sigterm": "final eval", "resume": True}
+    runs["sigterm_in_setup"] = {"dir": str(root / "setup"), "sigterm": "setup"}
     plan = {"overrides": KILL_RUN, "runs": runs, "killed": KILLED}
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
     result = subprocess.run(
@@ -337,7 +341,7 @@ def test_no_tensorboard_step_is_written_twice_across_a_resume(killed_runs):
 def test_sigterm_in_the_final_evaluation_exits_in_one_line_and_resumes(killed_runs):
     runs, codes, stderr = killed_runs
     assert codes["sigterm"] == [128 + signal.SIGTERM, 0], (codes, stderr[-3000:])
-    lines = [line for line in stderr.splitlines() if line.startswith("SIGTERM:")]
+    lines = [line for line in stderr.splitlines() if line.startswith("SIGTERM: stopped before the")]
     assert lines == [
         f"SIGTERM: stopped before the run was complete; its last checkpoint is whole; "
         f"resume with: python -m migration.train resume={runs['sigterm']}"
@@ -353,3 +357,10 @@ def test_a_policy_checkpoint_in_place_of_the_training_state_is_refused(tiny_run,
     cfg = RunFolder(run).load_config()
     with pytest.raises(CheckpointError, match="is not a training state"):
         training.train(cfg, run, resume=True)
+
+
+def test_sigterm_while_setting_up_exits_in_one_line_and_leaves_no_folder(killed_runs):
+    runs, codes, stderr = killed_runs
+    assert codes["sigterm_in_setup"] == [128 + signal.SIGTERM], (codes, stderr[-3000:])
+    assert "SIGTERM: stopped before any checkpoint; nothing to resume" in stderr.splitlines()
+    assert not runs["sigterm_in_setup"].exists()
