@@ -352,7 +352,8 @@ def checked_config(cfg: DictConfig, run: RunFolder) -> schema.TrainConfig:
             f"the output folder, not {run.root}: a resumed run writes into its own folder",
         )
     elif run.has_checkpoint():  # Hydra has written this start's .hydra/ files over the run's
-        kept = "its .hydra/ files put back" if run.put_back_hydra_files() else "an older run"
+        put_back = run.put_back_hydra_files()
+        kept = "its .hydra/ files put back" if put_back else "its checkpoint kept no .hydra/"
         require(
             False,
             "hydra.run.dir",
