@@ -40,7 +40,7 @@ from tensordict import TensorDictBase
 
 from migration import build, schema
 from migration.atomic import TEMPORARY_SUFFIX, write_atomic, write_text_atomic
-from migration.checkpoint import load_checkpoint, load_state
+from migration.checkpoint import CheckpointError, load_checkpoint, load_state, one_line
 from migration.checks import require
 from migration.envs import ARRIVED, OUTCOME_NAMES
 
@@ -280,14 +280,13 @@ class EpisodeLog:
 
     def load(self, up_to_frame: int) -> None:
         """Read back the rows of a run being resumed, up to its checkpoint."""
-        with open(self.path, newline="") as file:
-            for r in csv.DictReader(file):
-                if int(r["frame"]) <= up_to_frame:
-                    arrival = float(r["arrival_time"]) if r["arrival_time"] else math.nan
-                    self.rows.append(
-                        (int(r["frame"]), float(r["return"]), r["outcome"], arrival,
-                         float(r["E_propel"]), int(r["released_at_start"]))
-                    )  # fmt: skip
+
+        def parse(r: dict[str, str]) -> tuple:
+            arrival = float(r["arrival_time"]) if r["arrival_time"] else math.nan
+            return (int(r["frame"]), float(r["return"]), r["outcome"], arrival,
+                    float(r["E_propel"]), int(r["released_at_start"]))  # fmt: skip
+
+        self.rows += [row for row in parsed_rows(self.path, parse) if row[0] <= up_to_frame]
 
     def write(self) -> None:
         text = io.StringIO()
@@ -301,14 +300,28 @@ class EpisodeLog:
 
 def read_episodes(path: Path) -> dict[str, np.ndarray]:
     """``episodes.csv`` as columns: ``frame``, ``return``, ``outcome`` and ``released_at_start``."""
-    with open(path, newline="") as file:
-        rows = list(csv.DictReader(file))
+    rows = parsed_rows(
+        path, lambda r: (int(r["frame"]), float(r["return"]), r["outcome"], r["released_at_start"])
+    )
     return {
-        "frame": np.array([int(r["frame"]) for r in rows], dtype=np.int64),
-        "return": np.array([float(r["return"]) for r in rows]),
-        "outcome": np.array([r["outcome"] for r in rows], dtype=object),
-        "released_at_start": np.array([r["released_at_start"] == "1" for r in rows], dtype=bool),
+        "frame": np.array([r[0] for r in rows], dtype=np.int64),
+        "return": np.array([r[1] for r in rows]),
+        "outcome": np.array([r[2] for r in rows], dtype=object),
+        "released_at_start": np.array([r[3] == "1" for r in rows], dtype=bool),
     }
+
+
+def parsed_rows(path: Path, parse: Any) -> list:
+    """``parse(row)`` of each row of a CSV log; a row it cannot parse (a log edited by hand or
+    cut short) is refused naming the file and the line, never skipped."""
+    with open(path, newline="") as file:
+        reader = csv.DictReader(file)
+        try:
+            return [parse(row) for row in reader]
+        except (ValueError, KeyError, TypeError) as error:
+            raise CheckpointError(
+                f"{path} is damaged at line {reader.line_num} ({one_line(error)})"
+            ) from None
 
 
 # --------------------------------------------------------------------------- evaluations.csv
@@ -358,8 +371,6 @@ def read_evaluations(path: Path) -> list[dict[str, Any]]:
     """Rows of ``evaluations.csv`` with numbers as numbers (None where empty), ``solved`` bool."""
     if not Path(path).is_file():
         return []
-    with open(path, newline="") as file:
-        rows = list(csv.DictReader(file))
 
     def value(key: str, text: str | None) -> Any:
         if key == "solved":
@@ -368,4 +379,4 @@ def read_evaluations(path: Path) -> list[dict[str, Any]]:
             return None
         return int(text) if key in ("frames", "updates") else float(text)
 
-    return [{key: value(key, text) for key, text in row.items()} for row in rows]
+    return parsed_rows(path, lambda row: {key: value(key, text) for key, text in row.items()})

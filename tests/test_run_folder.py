@@ -207,3 +207,26 @@ def test_remove_if_unused_keeps_a_folder_with_work_in_it(tmp_path):
     for folder in (refused, used):
         remove_if_unused(folder, {".hydra", "simulate.log"})
     assert not refused.exists() and used.is_dir()
+
+
+@pytest.mark.parametrize(
+    "log, text, line",
+    [
+        ("episodes.csv", "frame,return,outcome,arrival_time,E_propel,released_at_start\n"
+                         "16,-1.5,timeout,,0.2,1\n32,-1.5,time", 3),  # cut short by hand
+        ("episodes.csv", "frame,return,outcome,arrival_time,E_propel,released_at_start\n"
+                         "x,y,timeout,,0.2,1\n", 2),
+        ("evaluations.csv", "frames,updates,return\n100,10,-1.5\n200,abc,-1.0\n", 3),
+    ],
+)  # fmt: skip
+def test_a_log_that_does_not_parse_is_refused_naming_the_line(tmp_path, log, text, line):
+    from migration.checkpoint import CheckpointError
+    from migration.run_folder import EpisodeLog
+
+    path = tmp_path / log
+    path.write_text(text)
+    with pytest.raises(CheckpointError, match=rf"{log} is damaged at line {line} "):
+        if log == "episodes.csv":
+            EpisodeLog(path).load(up_to_frame=10**9)
+        else:
+            EvaluationLog(path).load(up_to_frame=10**9)
