@@ -312,19 +312,17 @@ def figure_trajectory_grid(panels: list[tuple]):
 
 
 def figure_sweep_energy_ratio(
-    rows: list[dict[str, Any]], groups: list[dict[str, Any]], keys: list[str]
+    rows: list[dict[str, Any]], groups: list[dict[str, Any]], keys: list[str], values: list
 ):
     """The energy ratio (each job's median over its releases) against the swept value: each
     seed as a grey dot, the IQM over the seeds with its bootstrap confidence interval.
 
-    A single numeric swept key is the x axis (logarithmic where its values span a factor of
-    10 or more); otherwise each combination of the keys is a category.
+    ``values`` are the groups' values of a single swept key as numbers (None otherwise): then
+    they are the x axis (logarithmic where they span a factor of 10 or more); otherwise each
+    combination of the keys is a category.
     """
-    from migration.summarize import value_of
-
     fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
     labels = [", ".join(str(g[k]) for k in keys) or "all" for g in groups]
-    values = [value_of(g[keys[0]]) if len(keys) == 1 and g[keys[0]] != "" else None for g in groups]
     numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
     x = np.array(values, dtype=float) if numeric else np.arange(len(groups), dtype=float)
     position = dict(zip(labels, x, strict=True))
@@ -350,4 +348,23 @@ def figure_sweep_energy_ratio(
     ax.set_xlabel(", ".join(keys) or "job")
     ax.set_ylabel("E_propel smart / naive")
     ax.legend(fontsize=8)
+    return fig
+
+
+def figure_sweep_training(curves: dict[str, list[dict[str, np.ndarray]]], window: int = 100):
+    """Training returns of every job of a sweep (Fig-RB-training_withT): per job, the
+    ``window``-episode mean of the returns of the episodes released at the task's start (all
+    episodes where none was) against env frames, coloured by the swept value."""
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    for colour, (label, runs) in zip(plt.cm.tab10.colors, curves.items(), strict=False):
+        for i, episodes in enumerate(runs):
+            chosen = episodes["released_at_start"]
+            chosen = chosen if chosen.any() else np.ones_like(chosen)
+            frame, ret = episodes["frame"][chosen], episodes["return"][chosen]
+            if len(ret):
+                average = moving_average(ret, window)
+                ax.plot(frame, average, color=colour, lw=1.5, label=label if i == 0 else None)
+    ax.set_xlabel("environment frames")
+    ax.set_ylabel(f"episode return, {window}-episode mean")
+    ax.legend(loc="lower right", fontsize=8)
     return fig

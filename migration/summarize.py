@@ -13,6 +13,8 @@ Reads every job of a ``python -m migration.train -m ...`` sweep (its ``.hydra/ov
 - ``summary.md``: both tables;
 - ``Fig-sweep-trajectories.png``: a trajectory per swept value, coloured by |u_agent| (the
   paper's Fig-DG-variousA), from the seed of the median energy ratio;
+- ``Fig-sweep-training.png``: the training returns of every job (100-episode means), coloured
+  by the swept value (the paper's Fig-RB-training_withT for ``rb_temperature``);
 - ``Fig-sweep-energy-ratio.png``: the energy ratio against the swept value, each seed and the
   IQM with its confidence interval.
 
@@ -41,7 +43,7 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from migration.atomic import write_text_atomic
-from migration.run_folder import RunFolder, read_evaluations
+from migration.run_folder import RunFolder, read_episodes, read_evaluations
 
 METRIC_COLUMNS = (
     "success_rate",
@@ -204,6 +206,27 @@ def value_of(text: str) -> Any:
     return OverridesParser.create().parse_override(f"k={text}").value()
 
 
+def numeric_values(groups: list[dict[str, Any]], keys: list[str]) -> list:
+    """The groups' values of a single swept key as numbers, where they all are; else Nones."""
+    if len(keys) != 1:
+        return [None] * len(groups)
+    values = [value_of(g[keys[0]]) if g[keys[0]] != "" else None for g in groups]
+    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
+    return values if numeric else [None] * len(groups)
+
+
+def training_curves(jobs: list[Job], rows: list[dict[str, Any]], keys: list[str]) -> dict:
+    """The training episodes (``run_folder.read_episodes``) of every job that logged any, by
+    combination of the swept ``keys``."""
+    curves: dict[str, list] = {}
+    for row, job in zip(rows, jobs, strict=True):
+        episodes_csv = RunFolder(job.folder).episodes_csv
+        if episodes_csv.is_file():
+            label = ", ".join(f"{k}={row[k]}" for k in keys) or "all"
+            curves.setdefault(label, []).append(read_episodes(episodes_csv))
+    return curves
+
+
 def group_rows(rows: list[dict[str, Any]], keys: list[str]) -> list[dict[str, Any]]:
     """A row per combination of the swept ``keys`` (the seeds pooled), in sorted order."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
@@ -322,8 +345,13 @@ def summarize(sweep_dir: str | Path, figures: bool = True) -> list[Path]:
             "Fig-sweep-trajectories": plots.figure_trajectory_grid(
                 trajectory_panels(jobs, rows, keys)
             ),
-            "Fig-sweep-energy-ratio": plots.figure_sweep_energy_ratio(rows, groups, keys),
+            "Fig-sweep-energy-ratio": plots.figure_sweep_energy_ratio(
+                rows, groups, keys, numeric_values(groups, keys)
+            ),
         }
+        curves = training_curves(jobs, rows, keys)
+        if curves:
+            drawn["Fig-sweep-training"] = plots.figure_sweep_training(curves)
         written += plots.save_figures(sweep_dir, drawn)
     return written
 

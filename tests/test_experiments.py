@@ -125,7 +125,7 @@ def sweep_and_summarize(sweep_dir, *launcher):
     assert [g["flow.eps"] for g in groups] == ["0.2", "0.25"]
     for group, row in zip(groups, rows, strict=True):  # one seed: the IQM is its ratio
         assert float(group["energy_ratio_iqm"]) == pytest.approx(float(row["energy_ratio"]))
-    for name in ("Fig-sweep-trajectories", "Fig-sweep-energy-ratio"):
+    for name in ("Fig-sweep-trajectories", "Fig-sweep-energy-ratio", "Fig-sweep-training"):
         with Image.open(sweep_dir / f"{name}.png") as image:
             assert image.size[0] > 300
     return rows
