@@ -44,7 +44,11 @@ class SACConfig:
     timeout_is_terminal: bool = True
     # How an update runs (none changes what it computes beyond float rounding; each is
     # deterministic for a seed on the CPU). Measured by `python -m migration.bench sac`.
-    fused_adam: bool = True  # Adam's fused kernel: one pass over each parameter per step
+    # Adam's fused kernel, one pass over each parameter per step: 5-15 % faster updates at
+    # batch 256. Off by default: the rounding differs from plain Adam's, so a run takes another
+    # path, and seed 0 of the default config with it had not met the bar by 600k frames where
+    # plain Adam meets it at 440k (docs/benchmarks.md).
+    fused_adam: bool = False
     # torch.compile the loss and its backward. Off: on this 2-core AVX-512 CPU (torch 2.13) the
     # compiled update is at best a few % faster than the eager one and takes tens of seconds
     # to compile (docs/benchmarks.md); worth trying on other machines and on CUDA.
