@@ -19,7 +19,6 @@ to the loop's start: imports, setup) and ``other_s`` (the rest of the loop).
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import statistics
 import subprocess
@@ -31,8 +30,8 @@ from typing import Any
 
 from migration.bench.arguments import positive_seconds, seeds
 from migration.bench.records import Record, report
+from migration.run_folder import PHASES, RunFolder, read_evaluations
 
-PHASES = ("collect", "update", "eval", "checkpoint", "log")
 # A training small enough for `--quick` (seconds): it need not meet the bar.
 QUICK_OVERRIDES = [
     "env.num_agents=16",
@@ -48,23 +47,6 @@ QUICK_OVERRIDES = [
     "agent.updates_per_frame=0.05",
     "eval.figures=false",
 ]
-
-
-def read_evaluations(run_dir: Path) -> list[dict[str, Any]]:
-    """Rows of ``<run_dir>/evaluations.csv``: numbers as float (None where empty), ``solved``
-    as bool; the columns the run wrote, phase columns included where present."""
-    path = Path(run_dir) / "evaluations.csv"
-    if not path.is_file():
-        return []
-    with open(path, newline="") as file:
-        rows = list(csv.DictReader(file))
-
-    def value(key: str, text: str | None) -> Any:
-        if key == "solved":
-            return text == "True"
-        return None if text in (None, "", "None") else float(text)
-
-    return [{key: value(key, text) for key, text in row.items()} for row in rows]
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -94,7 +76,7 @@ def train_one(seed: int, overrides: list[str], budget: float) -> dict[str, Any]:
         subprocess.run(command, check=True, timeout=budget)
     except subprocess.TimeoutExpired:
         print(f"stopped after the budget of {budget:.0f} s", flush=True)
-    rows = read_evaluations(run_dir)
+    rows = read_evaluations(RunFolder(run_dir).evaluations_csv)
     solved = [row for row in rows if row["solved"]]
     if solved:
         row = solved[0]
