@@ -244,7 +244,9 @@ RB_BOUNDARIES = [
     Boundary("flow.ra", 1.7976931348623157e308, INF),
     Boundary("flow.pr", above(0.0), 0.0),
     Boundary("flow.pr", 1.7976931348623157e308, INF),
-    Boundary("flow.aspect_ratio", above(0.0), 0.0),
+    # at least MIN_RESOLUTION nodes across L: round(Gamma x 256) >= 8 from Gamma = 7.5 / 256
+    Boundary("flow.aspect_ratio", 7.5 / 256, below(7.5 / 256)),
+    Boundary("flow.aspect_ratio", 7.5 / 256, 0.0),
     Boundary("flow.resolution", rb_schema.MIN_RESOLUTION, rb_schema.MIN_RESOLUTION - 1),
     Boundary("flow.mach", above(0.0), 0.0),
     Boundary("flow.mach", rb_schema.MAX_MACH, above(rb_schema.MAX_MACH)),
@@ -252,7 +254,9 @@ RB_BOUNDARIES = [
     Boundary("flow.duration", above(0.0), 0.0, {"flow.average_from": 0.0}),
     Boundary("flow.average_from", 0.0, below(0.0)),
     Boundary("flow.average_from", below(200.0), 200.0),  # < duration
-    Boundary("flow.sample_every", above(0.0), 0.0),
+    # at most MAX_SAMPLES samples over the duration (200): sample_every >= 200 / 1e6
+    Boundary("flow.sample_every", 200 / rb_schema.MAX_SAMPLES, below(200 / rb_schema.MAX_SAMPLES)),
+    Boundary("flow.sample_every", 200 / rb_schema.MAX_SAMPLES, 0.0),
     Boundary("flow.check_every", 1, 0),
     Boundary("flow.write_every", above(0.0), 0.0),
     Boundary("flow.max_velocity_lu", above(0.0), 0.0),
