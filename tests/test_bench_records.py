@@ -1,4 +1,4 @@
-"""JSON outputs: benchmark records as DESIGN.md specifies them, and strict JSON everywhere."""
+"""JSON outputs: the benchmark record format and strict JSON everywhere."""
 
 import json
 import math

@@ -1,4 +1,4 @@
-"""Benchmark records: ``{"name", "value", "unit", "limit", "ratio"}`` (see DESIGN.md)."""
+"""Benchmark records: ``{"name", "value", "unit", "limit", "ratio"}`` (limit: the run's ceiling)."""
 
 from __future__ import annotations
 
