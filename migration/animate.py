@@ -57,8 +57,8 @@ def make_animation(
         quiver = ax.quiver(X, Y, U, V, color="k", alpha=0.6, scale=12 * flow.max_speed)
     else:
         image = None
-        quiver = plots._quiver(ax, flow, release, flow.max_speed)
-    plots._frame(ax, flow, smart["start"].tolist(), smart["goal"].tolist())
+        quiver = plots.draw_flow_vectors(ax, flow, release, flow.max_speed)
+    plots.draw_domain(ax, flow, smart["start"].tolist(), smart["goal"].tolist())
     smart_pos, naive_pos = smart["position"].numpy(), naive["position"].numpy()
     (naive_trail,) = ax.plot([], [], "--", color="tab:gray", lw=1.5, label="naive")
     (smart_trail,) = ax.plot([], [], "-", color="k", lw=2, label="smart")

@@ -45,7 +45,7 @@ def temperature_grid(flow: Flow, t: float, nx: int = 128) -> tuple[np.ndarray, .
     return X.numpy(), Y.numpy(), temp.numpy()
 
 
-def _frame(ax, flow: Flow, start, goal, legend: bool = False) -> None:
+def draw_domain(ax, flow: Flow, start, goal, legend: bool = False) -> None:
     ax.plot(*start, "s", color="tab:blue", ms=9, zorder=5, label="start", linestyle="none")
     ax.plot(*goal, "*", color="tab:red", ms=14, zorder=5, label="goal", linestyle="none")
     if legend:
@@ -57,7 +57,7 @@ def _frame(ax, flow: Flow, start, goal, legend: bool = False) -> None:
     ax.set_ylabel("y")
 
 
-def _quiver(ax, flow: Flow, t: float, vmax: float):
+def draw_flow_vectors(ax, flow: Flow, t: float, vmax: float):
     """Velocity vectors coloured by speed; returns the mappable of the colour bar."""
     X, Y, U, V = flow_grid(flow, t, nx=28)
     speed = np.hypot(U, V)
@@ -103,7 +103,7 @@ def figure_trajectory(
     pos = smart["position"].numpy()
     times = times or snapshot_times(float(smart["time"][-1]))
     vmax = flow.max_speed
-    background = _temperature_and_vectors if temperature else _quiver
+    background = _temperature_and_vectors if temperature else draw_flow_vectors
     for ax, t, label in zip(axes.flat, times, "abcd", strict=True):
         k = _index_at(smart, t)
         q = background(ax, flow, smart.get("release_time", 0.0) + t, vmax)
@@ -112,7 +112,7 @@ def figure_trajectory(
         if propulsion and k < len(smart["propel_velocity"]):
             p = smart["propel_velocity"][k].numpy()
             ax.quiver(*pos[k], *p, color="k", scale=1.2, width=0.008, zorder=6)
-        _frame(ax, flow, start, goal, legend=label == "a")
+        draw_domain(ax, flow, start, goal, legend=label == "a")
         ax.set_title(f"({label}) t = {t:.1f}")
     fig.colorbar(q, ax=axes, label="T" if temperature else "|u_fluid|", shrink=0.8)
     return fig
@@ -137,7 +137,7 @@ def figure_trajectory_compare(flow: Flow, smart: Trajectory, naive: Trajectory, 
     norm = plt.Normalize(0, float(max(speeds)))
     for ax, traj, title in zip(axes, (naive, smart), ("(a) naive", "(b) smart"), strict=True):
         lines = _speed_line(ax, traj, norm)
-        _frame(ax, flow, start, goal, legend=title.startswith("(a)"))
+        draw_domain(ax, flow, start, goal, legend=title.startswith("(a)"))
         ax.set_title(title)
     fig.colorbar(lines, ax=axes, label="|u_agent|")
     return fig
@@ -235,11 +235,15 @@ def figure_pairs_examples(
     letters = "abcdefghijkl"
     for col, i in enumerate(examples):
         top, bottom = axes[0, col], axes[1, col]
-        _quiver(top, flow, smart[i].get("release_time", 0.0), flow.max_speed).set_alpha(0.35)
+        draw_flow_vectors(top, flow, smart[i].get("release_time", 0.0), flow.max_speed).set_alpha(
+            0.35
+        )
         lines = _speed_line(top, smart[i], norm)
         pos = naive[i]["position"].numpy()
         top.plot(pos[:, 0], pos[:, 1], "--", color="tab:gray", lw=1.5, label="naive")
-        _frame(top, flow, smart[i]["start"].tolist(), smart[i]["goal"].tolist(), legend=col == 0)
+        draw_domain(
+            top, flow, smart[i]["start"].tolist(), smart[i]["goal"].tolist(), legend=col == 0
+        )
         top.set_title(f"({letters[col]}) pair {i}: {smart[i]['outcome']}")
         for traj, label, color in ((naive[i], "naive", "tab:gray"), (smart[i], "smart", "k")):
             bottom.plot(traj["time"], traj["E_propel"], label=label, color=color, lw=2)
@@ -302,7 +306,7 @@ def figure_trajectory_grid(panels: list[tuple]):
         axes.flat, panels, "abcdefghijklmnopqrstuvwxyz", strict=False
     ):
         lines = _speed_line(ax, traj, norm)
-        _frame(ax, flow, start, goal, legend=letter == "a")
+        draw_domain(ax, flow, start, goal, legend=letter == "a")
         ax.set_title(f"({letter}) {title}", fontsize=9)
     for ax in list(axes.flat)[len(panels) :]:
         ax.axis("off")
