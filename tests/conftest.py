@@ -5,22 +5,12 @@ from pathlib import Path
 
 import pytest
 
+from migration.bench.time_to_solved import TINY_TRAINING
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # A training run small enough for the suite: short episodes, tiny networks, a few updates.
-TINY_TRAIN = [
-    "env.num_agents=16",
-    "env.t_max=3.0",
-    "train.total_frames=3072",
-    "train.steps_per_batch=16",
-    "train.init_random_frames=512",
-    "train.eval_every_frames=1024",
-    "train.checkpoint_every_frames=1024",
-    "train.threads=1",
-    "agent.hidden_sizes=[16,16]",
-    "agent.batch_size=64",
-    "agent.updates_per_frame=0.05",
-]
+TINY_TRAIN = [*TINY_TRAINING, "train.total_frames=3072"]
 
 
 def run_module(module: str, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:

@@ -32,11 +32,11 @@ from migration.bench.arguments import positive_seconds, seeds
 from migration.bench.records import Record, report
 from migration.run_folder import PHASES, RunFolder, read_evaluations
 
-# A training small enough for `--quick` (seconds): it need not meet the bar.
-QUICK_OVERRIDES = [
+# A training that runs in seconds and need not meet the bar (also the test suite's), to which
+# each user adds its train.total_frames.
+TINY_TRAINING = [
     "env.num_agents=16",
     "env.t_max=3.0",
-    "train.total_frames=2048",
     "train.steps_per_batch=16",
     "train.init_random_frames=512",
     "train.eval_every_frames=1024",
@@ -45,8 +45,8 @@ QUICK_OVERRIDES = [
     "agent.hidden_sizes=[16,16]",
     "agent.batch_size=64",
     "agent.updates_per_frame=0.05",
-    "eval.figures=false",
 ]
+QUICK_OVERRIDES = [*TINY_TRAINING, "train.total_frames=2048", "eval.figures=false"]
 
 
 def parse_seeds(text: str) -> list[int]:
