@@ -18,7 +18,7 @@ from tests.conftest import ROOT, TINY_TRAIN, run_module
 schema.register()
 
 EXPERIMENTS = {
-    "vary_A": {"flow.A": "0.01,0.05,0.08,0.12,0.2,1.0", "seed": "0,1,2"},
+    "vary_A": {"flow.A": "0.01,0.05,0.08,0.1,0.12,0.2,1.0", "seed": "0,1,2"},
     "vary_epsilon": {"flow.eps": "0.025,0.1,0.25,0.5,1.0,2.5", "seed": "0,1,2"},
     "vary_omega": {"flow.omega": None, "seed": "0,1,2"},
     "random_pairs": {"seed": "0,1,2"},

@@ -1,6 +1,7 @@
 # @package _global_
 # The paper's sweep over the double gyre's amplitude A (Sec. III, Fig-DG-variousA), eps and omega
-# at their defaults; three seeds each, 18 jobs:
+# at their defaults, with the default A = 0.1 the others are compared with; three seeds each,
+# 21 jobs:
 #   python -m migration.train -m +experiment=vary_A
 #   python -m migration.summarize outputs/multirun/double_gyre/vary_A/<date>
 #
@@ -17,7 +18,7 @@ hydra:
     dir: outputs/multirun/${flow.name}/vary_A/${now:%Y-%m-%d_%H-%M-%S}
   sweeper:
     params:
-      flow.A: 0.01,0.05,0.08,0.12,0.2,1.0
+      flow.A: 0.01,0.05,0.08,0.1,0.12,0.2,1.0
       seed: 0,1,2
 
 train:
