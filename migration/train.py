@@ -193,14 +193,16 @@ def evaluate_and_keep_best(
     metrics = evaluation.metrics
     solved = is_solved(metrics, cfg.solved)
     metrics.update(frames=progress.frames, updates=progress.updates, solved=solved)
-    metrics.update(wall_time=clock.elapsed(), unix_time=time.time())
+    clock.lap("eval")
     if metrics["return"] > progress.best_return:
         progress.best_return = metrics["return"]
         state.save_policy(run.checkpoint(BEST), metrics)
     if solved and progress.first_solved is None:
         progress.first_solved = progress.frames
         state.save_policy(run.checkpoint(SOLVED), metrics)
-    clock.lap("eval")
+    clock.lap("checkpoint")
+    # the loop's seconds up to here, all of them in the phases' columns
+    metrics.update(wall_time=clock.elapsed(), unix_time=time.time())
     metrics.update({f"{phase}_s": clock.seconds[phase] for phase in PHASES})
     logs.evaluations.add(metrics)
     for key in ("return", "success_rate", "energy_ratio", "angle_correlation"):
@@ -259,8 +261,9 @@ class PhaseClock:
         self.mark = now
 
     def elapsed(self) -> float:
-        """Seconds since this process started training."""
-        return time.perf_counter() - self.start
+        """Seconds from this process's start of training to the last lap (the sum of the
+        phases' seconds)."""
+        return self.mark - self.start
 
 
 class Interrupted(BaseException):

@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from migration.checkpoint import load_checkpoint, verify_file
+from migration.run_folder import PHASES, read_evaluations
 from tests.conftest import ROOT, TINY_TRAIN, run_module
 
 METRIC_KEYS = {
@@ -67,6 +68,16 @@ def test_training_writes_checkpoints_logs_and_evaluation(tiny_run):
     for figure in FIGURES:
         path = tiny_run / "eval" / figure
         assert path.stat().st_size > 10_000, figure  # a drawn PNG, not an empty file
+
+
+def test_the_phases_of_each_evaluation_row_add_up_to_the_loops_wall_clock(tiny_run):
+    rows = read_evaluations(tiny_run / "evaluations.csv")
+    assert rows
+    for row in rows:
+        spent = [row[f"{phase}_s"] for phase in PHASES]
+        assert all(seconds >= 0 for seconds in spent) and row["update_s"] > 0
+        assert sum(spent) == pytest.approx(row["wall_time"], rel=1e-9, abs=1e-9)
+    assert [r["wall_time"] for r in rows] == sorted(r["wall_time"] for r in rows)
 
 
 def test_tensorboard_has_the_promised_scalars(tiny_run):

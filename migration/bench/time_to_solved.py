@@ -12,8 +12,8 @@ A seed that does not meet the bar within ``train.total_frames`` (or ``--budget``
 never: its time is null, and the median and max over the seeds are null once half of them
 (or one, for the max) never met it. Where ``evaluations.csv`` has the training loop's
 cumulative per-phase wall-clock columns (``collect_s``, ``update_s``, ``eval_s``,
-``checkpoint_s``, ``log_s``), each seed's time is split into them, plus ``startup_s`` (launch
-to the loop's start: imports, setup) and ``other_s`` (the rest of the loop).
+``checkpoint_s``, ``log_s``, which add up to the loop's ``wall_time``), each seed's time is
+split into them, plus ``startup_s`` (launch to the loop's start: imports, setup).
 """
 
 from __future__ import annotations
@@ -116,8 +116,6 @@ def seed_records(result: dict[str, Any]) -> list[Record]:
         records.append(Record(f"{tag}/startup_s", total - loop, "s", total))
         for phase in PHASES:
             records.append(Record(f"{tag}/{phase}_s", number(f"{phase}_s"), "s", total))
-        spent = sum(number(f"{phase}_s") for phase in PHASES)
-        records.append(Record(f"{tag}/other_s", loop - spent, "s", total))
     return records
 
 
