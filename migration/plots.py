@@ -289,29 +289,25 @@ def pairs_figures(
 # ------------------------------------------------------------------------------ sweeps
 def figure_trajectory_grid(panels: list[tuple]):
     """A trajectory per panel ``(title, flow, trajectory, start, goal)``, coloured by
-    |u_agent| on a colour scale shared by all (the paper's Fig-DG-variousA)."""
+    |u_agent| (the paper's Fig-DG-variousA), each panel on its own colour scale: the swept
+    flows' speeds differ a hundredfold (A = 0.01 to 1), and one scale would flatten all but the
+    fastest."""
     count = max(len(panels), 1)
     cols = min(count, 3)
     rows = math.ceil(count / cols)
     fig, axes = plt.subplots(
-        rows, cols, figsize=(5 * cols, 2.9 * rows), squeeze=False, constrained_layout=True
+        rows, cols, figsize=(5.6 * cols, 2.9 * rows), squeeze=False, constrained_layout=True
     )
-    speeds = [
-        float((tr["fluid_velocity"] + tr["propel_velocity"]).norm(dim=-1).max())
-        for _, _, tr, _, _ in panels
-    ]
-    norm = plt.Normalize(0, max(speeds, default=1.0))
-    lines = None
     for ax, (title, flow, traj, start, goal), letter in zip(
         axes.flat, panels, "abcdefghijklmnopqrstuvwxyz", strict=False
     ):
-        lines = _speed_line(ax, traj, norm)
+        speed = (traj["fluid_velocity"] + traj["propel_velocity"]).norm(dim=-1)  # [T]
+        lines = _speed_line(ax, traj, plt.Normalize(0, float(speed.max())))
         draw_domain(ax, flow, start, goal, legend=letter == "a")
         ax.set_title(f"({letter}) {title}", fontsize=9)
+        fig.colorbar(lines, ax=ax, label="|u_agent|", shrink=0.9)
     for ax in list(axes.flat)[len(panels) :]:
         ax.axis("off")
-    if lines is not None:
-        fig.colorbar(lines, ax=axes, label="|u_agent|", shrink=0.8)
     return fig
 
 
@@ -319,7 +315,8 @@ def figure_sweep_energy_ratio(
     rows: list[dict[str, Any]], groups: list[dict[str, Any]], keys: list[str], values: list
 ):
     """The energy ratio (each job's median over its releases) against the swept value: each
-    seed as a grey dot, the IQM over the seeds with its bootstrap confidence interval.
+    seed as a grey dot, the IQM over the seeds with its bootstrap confidence interval, and a
+    red cross at zero for a value where no job arrived.
 
     ``values`` are the groups' values of a single swept key as numbers (None otherwise): then
     they are the x axis (logarithmic where they span a factor of 10 or more); otherwise each
@@ -343,6 +340,9 @@ def figure_sweep_energy_ratio(
         error = [iqm - low, high - iqm]
         label = "IQM over seeds, 95 % CI"
         ax.errorbar(xs, iqm, yerr=error, fmt="s-", color="tab:blue", capsize=4, label=label)
+    if not all(has):  # a value where no job arrived has no ratio: marked, not dropped
+        xs = x[~np.array(has)]
+        ax.plot(xs, np.zeros_like(xs), "x", color="tab:red", ms=9, mew=2, label="no job arrived")
     ax.axhline(1.0, color="tab:red", ls=":", label="naive agent")
     ax.plot([], [], "o", color="0.6", ms=4, label="a seed")
     if numeric and len(x) and x.min() > 0 and x.max() >= 10 * x.min():
