@@ -118,10 +118,13 @@ def figure_trajectory(
     return fig
 
 
-def _speed_line(ax, traj: Trajectory, norm):
+def _speed_line(ax, traj: Trajectory, norm=None):
+    """The trajectory coloured by |u_agent|, on ``norm`` (default: from 0 to its own top speed)."""
     pos = traj["position"].numpy()
-    speed = (traj["fluid_velocity"] + traj["propel_velocity"]).norm(dim=-1).numpy()
+    speed = (traj["fluid_velocity"] + traj["propel_velocity"]).norm(dim=-1).numpy()  # [T]
     segments = np.stack([pos[:-1], pos[1:]], axis=1)
+    if norm is None:
+        norm = plt.Normalize(0, float(speed.max()))
     lines = LineCollection(segments, cmap="plasma", norm=norm, linewidths=3)
     lines.set_array(speed)
     ax.add_collection(lines)
@@ -301,8 +304,7 @@ def figure_trajectory_grid(panels: list[tuple]):
     for ax, (title, flow, traj, start, goal), letter in zip(
         axes.flat, panels, "abcdefghijklmnopqrstuvwxyz", strict=False
     ):
-        speed = (traj["fluid_velocity"] + traj["propel_velocity"]).norm(dim=-1)  # [T]
-        lines = _speed_line(ax, traj, plt.Normalize(0, float(speed.max())))
+        lines = _speed_line(ax, traj)  # its own colour scale
         draw_domain(ax, flow, start, goal, legend=letter == "a")
         ax.set_title(f"({letter}) {title}", fontsize=9)
         fig.colorbar(lines, ax=ax, label="|u_agent|", shrink=0.9)
