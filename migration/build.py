@@ -121,8 +121,16 @@ def evaluation_release_times(
 
 def make_networks(cfg: SACConfig, env: MigrationEnv, device: str) -> tuple[Any, Any]:
     """The actor and the Q network, sized for ``env``'s observation and action."""
-    actor = make_actor(env.observation_size, env.action_spec_unbatched, cfg.hidden_sizes)
-    qvalue = make_qvalue(env.observation_size, env.action_spec.shape[-1], cfg.hidden_sizes)
+    actor = make_actor(
+        env.observation_size, env.action_spec_unbatched, cfg.hidden_sizes, cfg.activation
+    )
+    qvalue = make_qvalue(
+        env.observation_size,
+        env.action_spec.shape[-1],
+        cfg.hidden_sizes,
+        cfg.activation,
+        cfg.critic_layer_norm,
+    )
     return actor.to(device), qvalue.to(device)
 
 

@@ -5,6 +5,8 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import Bounded
 
+from torch import nn
+
 from migration.agents.sac import (
     SACConfig,
     learning_rate,
@@ -69,13 +71,26 @@ def test_learning_rate_is_constant_or_falls_along_a_cosine_to_its_final_value():
     assert learning_rate(1e-3, 1e-4, 1.3) == pytest.approx(1e-4)  # resumed past the end
 
 
-def trained_parameters(fused: bool, updates: int = 3) -> torch.Tensor:
+@pytest.mark.parametrize("activation, module", [("relu", nn.ReLU), ("silu", nn.SiLU)])
+def test_the_networks_use_the_activation_asked_for(activation, module):
+    actor = make_actor(OBSERVATION_SIZE, Bounded(-1.0, 1.0, shape=(2,)), [16, 16], activation)
+    qvalue = make_qvalue(OBSERVATION_SIZE, 2, [16, 16], activation)
+    for network in (actor, qvalue):
+        nonlinear = [m for m in network.modules() if isinstance(m, (nn.ReLU, nn.SiLU, nn.ELU))]
+        assert len(nonlinear) == 2 and all(type(m) is module for m in nonlinear)
+
+
+def trained_parameters(
+    fused: bool, updates: int = 3, activation: str = "relu", compile: bool = False
+) -> torch.Tensor:
     """All parameters of the loss (actor, critics, targets, alpha), flat, after a few updates
     from the same seed."""
     torch.manual_seed(0)
-    cfg = SACConfig(hidden_sizes=[16], fused_adam=fused)
-    actor = make_actor(OBSERVATION_SIZE, Bounded(-1.0, 1.0, shape=(2,)), cfg.hidden_sizes)
-    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes)
+    cfg = SACConfig(hidden_sizes=[16], fused_adam=fused, activation=activation, compile=compile)
+    actor = make_actor(
+        OBSERVATION_SIZE, Bounded(-1.0, 1.0, shape=(2,)), cfg.hidden_sizes, activation
+    )
+    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes, activation)
     loss, _ = make_loss(actor, qvalue, cfg)
     update = make_update(loss, make_optimizers(loss, cfg.lr, fused=cfg.fused_adam), cfg)
     for _ in range(updates):
@@ -90,3 +105,25 @@ def test_an_update_is_deterministic_for_a_seed_and_fused_adam_computes_the_same_
     assert torch.equal(fused, trained_parameters(fused=True))
     assert torch.allclose(plain, fused, rtol=1e-5, atol=1e-6)
     assert not torch.equal(plain, trained_parameters(fused=False, updates=0))  # they moved
+
+
+def test_the_compiled_update_computes_the_eager_losses_and_gradients():
+    losses, gradients = {}, {}
+    for compile in (False, True):
+        torch.manual_seed(0)
+        cfg = SACConfig(hidden_sizes=[16], fused_adam=True, activation="silu", compile=compile)
+        action_spec = Bounded(-1.0, 1.0, shape=(2,))
+        actor = make_actor(OBSERVATION_SIZE, action_spec, cfg.hidden_sizes, cfg.activation)
+        qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes, cfg.activation)
+        loss, _ = make_loss(actor, qvalue, cfg)
+        update = make_update(loss, make_optimizers(loss, cfg.lr, fused=True), cfg)
+        out = update(transitions(terminated=False, truncated=False))
+        losses[compile] = torch.stack(list(out.values()))
+        # the update leaves its gradients in .grad (the next one clears them)
+        gradients[compile] = torch.cat(
+            [p.grad.flatten() for p in loss.parameters() if p.grad is not None]
+        )
+    # the same random draws (from torch's generator) and parameters: equal up to float rounding
+    assert torch.allclose(losses[False], losses[True], rtol=1e-5, atol=1e-7)
+    assert torch.allclose(gradients[False], gradients[True], rtol=1e-4, atol=1e-6)
+    assert gradients[True].abs().max() > 1e-3

@@ -167,6 +167,7 @@ TRAIN_BOUNDARIES = [
     # which flow, agent, device; what the flow can be asked
     Boundary("flow.name", "double_gyre", "no_such_flow", names="flow"),
     Boundary("agent.name", "sac", "ppo", names="agent"),
+    Boundary("agent.activation", "elu", "gelu"),
     Boundary("device", "cpu", "tpu"),
     Boundary("env.observe_temperature", False, True),  # the double gyre has no temperature
 ]

@@ -12,7 +12,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
-from torch._functorch import config as functorch_config
+from torch._inductor import config as inductor_config
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
@@ -20,13 +20,23 @@ from torchrl.objectives import SACLoss, SoftUpdate
 
 from migration.checks import require
 
+# The hidden layers' nonlinearity by name (SACConfig.activation).
+ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "silu": nn.SiLU, "elu": nn.ELU}
+
 
 @dataclass
 class SACConfig:
     """Soft Actor-Critic (Haarnoja et al. 2018) through TorchRL's SACLoss."""
 
     name: str = "sac"
-    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])  # ReLU MLP, actor and Q
+    hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])  # MLP, actor and Q
+    # The hidden layers' nonlinearity (ACTIVATIONS). Under `compile` a smooth one is much faster
+    # on the CPU: ReLU's backward saves bool masks, whose compiled stores are slow there.
+    activation: str = "relu"
+    # LayerNorm after each hidden layer of the critics, before the activation (Ba et al. 2016):
+    # it keeps the Q networks' features at one scale while their targets move, which is known to
+    # allow larger learning rates (Ball et al. 2023, Nauman et al. 2024)
+    critic_layer_norm: bool = False
     lr: float = 3e-4  # Adam, actor, critics and alpha
     lr_final: float | None = None  # if set, lr falls to this along a cosine over train.total_frames
     gamma: float = 0.99
@@ -55,6 +65,12 @@ class SACConfig:
     compile: bool = False
 
     def check(self, prefix: str = "agent") -> None:
+        require(
+            self.activation in ACTIVATIONS,
+            f"{prefix}.activation",
+            self.activation,
+            " or ".join(ACTIVATIONS),
+        )
         sizes = list(self.hidden_sizes)
         require(
             len(sizes) >= 1 and all(1 <= h <= 4096 for h in sizes),
@@ -100,7 +116,12 @@ class SACConfig:
         require(1 <= self.n_steps <= 100, f"{prefix}.n_steps", self.n_steps, "1..100")
 
 
-def make_actor(observation_size: int, action_spec: TensorSpec, hidden_sizes: list[int]):
+def make_actor(
+    observation_size: int,
+    action_spec: TensorSpec,
+    hidden_sizes: list[int],
+    activation: str = "relu",
+):
     """Policy ``observation [N, D] -> action [N, A]`` in [-1, 1] through a tanh-Gaussian.
 
     ``action_spec`` is the unbatched spec of one agent's action, shape ``[A]``, bounds [-1, 1].
@@ -111,7 +132,7 @@ def make_actor(observation_size: int, action_spec: TensorSpec, hidden_sizes: lis
             in_features=observation_size,
             out_features=2 * action_size,
             num_cells=list(hidden_sizes),
-            activation_class=nn.ReLU,
+            activation_class=ACTIVATIONS[activation],
         ),
         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
     )
@@ -127,13 +148,25 @@ def make_actor(observation_size: int, action_spec: TensorSpec, hidden_sizes: lis
     )
 
 
-def make_qvalue(observation_size: int, action_size: int, hidden_sizes: list[int]):
-    """Critic ``(observation [N, D], action [N, A]) -> state_action_value [N, 1]``."""
+def make_qvalue(
+    observation_size: int,
+    action_size: int,
+    hidden_sizes: list[int],
+    activation: str = "relu",
+    layer_norm: bool = False,
+):
+    """Critic ``(observation [N, D], action [N, A]) -> state_action_value [N, 1]``, with a
+    LayerNorm before each hidden activation if ``layer_norm``."""
+    norm = {
+        "norm_class": nn.LayerNorm,
+        "norm_kwargs": [{"normalized_shape": h} for h in hidden_sizes],
+    }
     net = MLP(
         in_features=observation_size + action_size,
         out_features=1,
         num_cells=list(hidden_sizes),
-        activation_class=nn.ReLU,
+        activation_class=ACTIVATIONS[activation],
+        **(norm if layer_norm else {}),
     )
     return ValueOperator(net, in_keys=["action", "observation"])
 
@@ -234,9 +267,11 @@ def make_update(
 def _compiled_total_loss(loss: SACLoss):
     """``batch -> (total loss, logged values)`` under ``torch.compile``.
 
-    Compiled with AOTAutograd's aggressive recomputation: by default its partitioner saves the
-    ReLU masks for the backward as bool tensors, and the code Inductor writes for bool stores
-    on an AVX-512 CPU (torch 2.13) made the compiled update slower than the eager one.
+    The policy's noise is drawn from torch's own generator (``fallback_random``), as in the
+    eager update, so that ``seed`` decides it and a compiled update's losses and gradients are
+    the eager update's up to float rounding. (AOTAutograd's ``aggressive_recomputation``, which
+    would spare ReLU's bool masks, also recomputes those draws in the backward: the actor's
+    gradients then come from other noise than its loss. A smooth ``activation`` has no masks.)
     """
 
     @torch.compile(dynamic=False)
@@ -245,8 +280,8 @@ def _compiled_total_loss(loss: SACLoss):
         total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
         return total, out.select(*LOGGED_KEYS).detach()
 
-    def recomputing(batch: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
-        with functorch_config.patch(aggressive_recomputation=True):
+    def drawing_from_torch(batch: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
+        with inductor_config.patch(fallback_random=True):
             return total_loss(batch)
 
-    return recomputing
+    return drawing_from_torch

@@ -17,7 +17,10 @@ Modes:
 The limit of each figure is the update rate the same run's matrix products alone would allow:
 the measured rate of ``torch.mm`` at the update's widest product, ``[batch, w] @ [w, w]``, in
 FLOP/s, over the FLOP count of one update's products (as the profiler counts them).
-Records: ``sac/<mode>/2x<w>/batch=<b>/threads=<t>`` in updates/s.
+Each mode is measured with every hidden-layer activation asked for (``--activations``,
+``agent.activation``): ReLU's backward keeps bool masks, which the compiled update stores
+slowly on the CPU, so the compiled figures depend on it.
+Records: ``sac/<mode>/2x<w>/<activation>/batch=<b>/threads=<t>`` in updates/s.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded
 
 from migration.agents.sac import (
+    ACTIVATIONS,
     SACConfig,
     make_actor,
     make_loss,
@@ -68,20 +72,25 @@ def replay_batch(batch_size: int, generator: torch.Generator) -> TensorDict:
     )
 
 
-def make_mode(mode: str, width: int) -> Callable[[TensorDictBase], TensorDictBase]:
-    """One update of the default agent at ``2 x width``, run as ``mode``, with its target
-    update (``SoftUpdate.step``)."""
+def make_mode(
+    mode: str, width: int, activation: str = "relu", layer_norm: bool = False
+) -> Callable[[TensorDictBase], TensorDictBase]:
+    """One update of the default agent at ``2 x width`` with ``activation``, run as ``mode``,
+    with its target update (``SoftUpdate.step``)."""
     torch.manual_seed(0)
     cfg = SACConfig(
         hidden_sizes=[width, width],
+        activation=activation,
+        critic_layer_norm=layer_norm,
         lr=1e-3,
         tau=0.05,
         alpha_init=0.005,
         fused_adam=mode != "eager",
         compile=mode == "compiled",
     )
-    actor = make_actor(OBSERVATION_SIZE, Bounded(-1.0, 1.0, shape=(ACTION_SIZE,)), cfg.hidden_sizes)
-    qvalue = make_qvalue(OBSERVATION_SIZE, ACTION_SIZE, cfg.hidden_sizes)
+    action_spec = Bounded(-1.0, 1.0, shape=(ACTION_SIZE,))
+    actor = make_actor(OBSERVATION_SIZE, action_spec, cfg.hidden_sizes, activation)
+    qvalue = make_qvalue(OBSERVATION_SIZE, ACTION_SIZE, cfg.hidden_sizes, activation, layer_norm)
     loss, target_updater = make_loss(actor, qvalue, cfg)
     update = make_update(loss, make_optimizers(loss, cfg.lr, fused=cfg.fused_adam), cfg)
 
@@ -122,16 +131,22 @@ def matmul_rate(width: int, batch_size: int, repeats: int) -> float:
 
 
 def measure(
-    width: int, batch_size: int, threads: int, modes: list[str], rounds: int, updates: int
+    width: int,
+    batch_size: int,
+    threads: int,
+    modes: list[str],
+    rounds: int,
+    updates: int,
+    activation: str = "relu",
 ) -> list[Record]:
-    """Interleaved rounds of every mode at one width, batch size and thread count."""
+    """Interleaved rounds of every mode at one width, activation, batch size and thread count."""
     torch.set_num_threads(threads)
-    tag = f"2x{width}/batch={batch_size}/threads={threads}"
+    tag = f"2x{width}/{activation}/batch={batch_size}/threads={threads}"
     generator = torch.Generator().manual_seed(0)
     batches = [replay_batch(batch_size, generator) for _ in range(4)]
     steps, records = {}, []
     for mode in modes:
-        step = make_mode(mode, width)
+        step = make_mode(mode, width, activation)
         start = time.perf_counter()
         step(batches[0].clone())  # the first call compiles
         if mode == "compiled":
@@ -168,6 +183,7 @@ def main(argv: list[str] | None = None) -> None:
         "--threads", type=positive_ints, default="1,2", help="torch intra-op thread counts"
     )
     parser.add_argument("--modes", default=",".join(MODES), help=f"some of {MODES}")
+    parser.add_argument("--activations", default="relu,silu", help=f"some of {tuple(ACTIVATIONS)}")
     parser.add_argument(
         "--rounds", type=positive_int, default=7, help="interleaved rounds per figure"
     )
@@ -177,19 +193,23 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.quick:
         args.widths, args.batches, args.threads = "16", "32", "1"
-        args.modes, args.rounds, args.updates = "eager,fused", 3, 4
-    modes = args.modes.split(",")
-    unknown = sorted(set(modes) - set(MODES))
-    if unknown:
-        parser.error(f"unknown modes {unknown}; choose from {MODES}")
+        args.modes, args.rounds, args.updates, args.activations = "eager,fused", 3, 4, "relu"
+    modes, activations = args.modes.split(","), args.activations.split(",")
+    for asked, known, what in ((modes, MODES, "modes"), (activations, ACTIVATIONS, "activations")):
+        unknown = sorted(set(asked) - set(known))
+        if unknown:
+            parser.error(f"unknown {what} {unknown}; choose from {tuple(known)}")
     records = []
     for threads in map(int, args.threads.split(",")):
         for width in map(int, args.widths.split(",")):
-            for batch_size in map(int, args.batches.split(",")):
-                group = measure(width, batch_size, threads, modes, args.rounds, args.updates)
-                for record in group:
-                    print(record, flush=True)
-                records += group
+            for activation in activations:
+                for batch_size in map(int, args.batches.split(",")):
+                    group = measure(
+                        width, batch_size, threads, modes, args.rounds, args.updates, activation
+                    )
+                    for record in group:
+                        print(record, flush=True)
+                    records += group
     print()
     report(records, args.json)
 
