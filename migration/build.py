@@ -122,7 +122,11 @@ def evaluation_release_times(
 def make_networks(cfg: SACConfig, env: MigrationEnv, device: str) -> tuple[Any, Any]:
     """The actor and the Q network, sized for ``env``'s observation and action."""
     actor = make_actor(
-        env.observation_size, env.action_spec_unbatched, cfg.hidden_sizes, cfg.activation
+        env.observation_size,
+        env.action_spec_unbatched,
+        cfg.hidden_sizes,
+        cfg.activation,
+        cfg.compile,
     )
     qvalue = make_qvalue(
         env.observation_size,
@@ -130,6 +134,7 @@ def make_networks(cfg: SACConfig, env: MigrationEnv, device: str) -> tuple[Any, 
         cfg.hidden_sizes,
         cfg.activation,
         cfg.critic_layer_norm,
+        cfg.compile,
     )
     return actor.to(device), qvalue.to(device)
 

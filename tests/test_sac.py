@@ -1,13 +1,13 @@
-"""The SAC loss: what its TD target bootstraps from."""
+"""The SAC networks, loss and update: what the TD target bootstraps from, how an update runs."""
 
 import pytest
 import torch
 from tensordict import TensorDict
+from torch import nn
 from torchrl.data import Bounded
 
-from torch import nn
-
 from migration.agents.sac import (
+    CompilableReLU,
     SACConfig,
     learning_rate,
     make_actor,
@@ -107,23 +107,37 @@ def test_an_update_is_deterministic_for_a_seed_and_fused_adam_computes_the_same_
     assert not torch.equal(plain, trained_parameters(fused=False, updates=0))  # they moved
 
 
-def test_the_compiled_update_computes_the_eager_losses_and_gradients():
-    losses, gradients = {}, {}
-    for compile in (False, True):
-        torch.manual_seed(0)
-        cfg = SACConfig(hidden_sizes=[16], fused_adam=True, activation="silu", compile=compile)
-        action_spec = Bounded(-1.0, 1.0, shape=(2,))
-        actor = make_actor(OBSERVATION_SIZE, action_spec, cfg.hidden_sizes, cfg.activation)
-        qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes, cfg.activation)
-        loss, _ = make_loss(actor, qvalue, cfg)
-        update = make_update(loss, make_optimizers(loss, cfg.lr, fused=True), cfg)
-        out = update(transitions(terminated=False, truncated=False))
-        losses[compile] = torch.stack(list(out.values()))
-        # the update leaves its gradients in .grad (the next one clears them)
-        gradients[compile] = torch.cat(
-            [p.grad.flatten() for p in loss.parameters() if p.grad is not None]
-        )
+def first_update(activation: str, compile: bool, relu_class: type | None = None):
+    """The losses and gradients ``[P]`` of one update from the same seed."""
+    torch.manual_seed(0)
+    cfg = SACConfig(hidden_sizes=[16], fused_adam=True, activation=activation, compile=compile)
+    action_spec = Bounded(-1.0, 1.0, shape=(2,))
+    actor = make_actor(OBSERVATION_SIZE, action_spec, cfg.hidden_sizes, activation, compile)
+    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes, activation, compiled=compile)
+    if relu_class is not None:  # swap the networks' activation modules
+        for network in (actor, qvalue):
+            for parent in network.modules():
+                for name, child in parent.named_children():
+                    if isinstance(child, (nn.ReLU, CompilableReLU)):
+                        setattr(parent, name, relu_class())
+    loss, _ = make_loss(actor, qvalue, cfg)
+    update = make_update(loss, make_optimizers(loss, cfg.lr, fused=True), cfg)
+    losses = torch.stack(list(update(transitions(terminated=False, truncated=False)).values()))
+    # the update leaves its gradients in .grad (the next one clears them)
+    grads = torch.cat([p.grad.flatten() for p in loss.parameters() if p.grad is not None])
+    return losses, grads
+
+
+def test_the_compilable_relu_is_nn_relu_to_the_bit_when_eager():
+    ours, theirs = first_update("relu", False, CompilableReLU), first_update("relu", False)
+    assert all(torch.equal(a, b) for a, b in zip(ours, theirs, strict=True))
+
+
+@pytest.mark.parametrize("activation", ["relu", "silu"])
+def test_the_compiled_update_computes_the_eager_losses_and_gradients(activation):
+    (eager_losses, eager_grads) = first_update(activation, compile=False)
+    (losses, grads) = first_update(activation, compile=True)
     # the same random draws (from torch's generator) and parameters: equal up to float rounding
-    assert torch.allclose(losses[False], losses[True], rtol=1e-5, atol=1e-7)
-    assert torch.allclose(gradients[False], gradients[True], rtol=1e-4, atol=1e-6)
-    assert gradients[True].abs().max() > 1e-3
+    assert torch.allclose(eager_losses, losses, rtol=1e-5, atol=1e-7)
+    assert torch.allclose(eager_grads, grads, rtol=1e-4, atol=1e-6)
+    assert grads.abs().max() > 1e-3

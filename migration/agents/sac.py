@@ -20,8 +20,75 @@ from torchrl.objectives import SACLoss, SoftUpdate
 
 from migration.checks import require
 
+
+@torch.library.custom_op("migration::relu", mutates_args=())
+def _relu(x: torch.Tensor) -> torch.Tensor:
+    return torch.relu(x)
+
+
+@torch.library.custom_op("migration::relu_backward", mutates_args=())
+def _relu_backward(grad: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    return torch.ops.aten.threshold_backward(grad, out, 0)  # autograd's own ReLU backward
+
+
+@_relu.register_fake
+def _(x):
+    return torch.empty_like(x)
+
+
+@_relu_backward.register_fake
+def _(grad, out):
+    return torch.empty_like(grad)
+
+
+def _save_output(ctx, inputs, output) -> None:
+    ctx.save_for_backward(output)
+
+
+def _backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+    (out,) = ctx.saved_tensors
+    return _relu_backward(grad, out)
+
+
+def _vmap_relu(info, in_dims, x):
+    return _relu(x), in_dims[0]
+
+
+def _vmap_relu_backward(info, in_dims, grad, out):
+    def batched(tensor: torch.Tensor, dim: int | None) -> torch.Tensor:
+        if dim is None:
+            return tensor.expand(info.batch_size, *tensor.shape)
+        return tensor.movedim(dim, 0)
+
+    if in_dims == (None, None):
+        return _relu_backward(grad, out), None
+    return _relu_backward(batched(grad, in_dims[0]), batched(out, in_dims[1])), 0
+
+
+_relu.register_autograd(_backward, setup_context=_save_output)
+_relu.register_vmap(_vmap_relu)
+_relu_backward.register_vmap(_vmap_relu_backward)
+
+
+class CompilableReLU(nn.Module):
+    """``nn.ReLU`` whose backward reads the saved output, in two operators that Inductor does
+    not see into: the kernels and numbers of ``nn.ReLU``, but a compiled update keeps the float
+    output for the backward where it would keep a bool mask, whose compiled store is slow on
+    the CPU (docs/benchmarks.md). Eager, the two operators' dispatch costs more than
+    ``nn.ReLU``, so the networks use it only under ``SACConfig.compile``."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return _relu(x)
+
+
 # The hidden layers' nonlinearity by name (SACConfig.activation).
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "silu": nn.SiLU, "elu": nn.ELU}
+
+
+def activation_class(name: str, compiled: bool = False) -> type[nn.Module]:
+    """The module of ``ACTIVATIONS[name]``, or its compilable form for a compiled update (the
+    same function and parameters: a policy trained either way loads into the other)."""
+    return CompilableReLU if name == "relu" and compiled else ACTIVATIONS[name]
 
 
 @dataclass
@@ -121,6 +188,7 @@ def make_actor(
     action_spec: TensorSpec,
     hidden_sizes: list[int],
     activation: str = "relu",
+    compiled: bool = False,
 ):
     """Policy ``observation [N, D] -> action [N, A]`` in [-1, 1] through a tanh-Gaussian.
 
@@ -132,7 +200,7 @@ def make_actor(
             in_features=observation_size,
             out_features=2 * action_size,
             num_cells=list(hidden_sizes),
-            activation_class=ACTIVATIONS[activation],
+            activation_class=activation_class(activation, compiled),
         ),
         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
     )
@@ -154,6 +222,7 @@ def make_qvalue(
     hidden_sizes: list[int],
     activation: str = "relu",
     layer_norm: bool = False,
+    compiled: bool = False,
 ):
     """Critic ``(observation [N, D], action [N, A]) -> state_action_value [N, 1]``, with a
     LayerNorm before each hidden activation if ``layer_norm``."""
@@ -165,7 +234,7 @@ def make_qvalue(
         in_features=observation_size + action_size,
         out_features=1,
         num_cells=list(hidden_sizes),
-        activation_class=ACTIVATIONS[activation],
+        activation_class=activation_class(activation, compiled),
         **(norm if layer_norm else {}),
     )
     return ValueOperator(net, in_keys=["action", "observation"])

@@ -89,8 +89,10 @@ def make_mode(
         compile=mode == "compiled",
     )
     action_spec = Bounded(-1.0, 1.0, shape=(ACTION_SIZE,))
-    actor = make_actor(OBSERVATION_SIZE, action_spec, cfg.hidden_sizes, activation)
-    qvalue = make_qvalue(OBSERVATION_SIZE, ACTION_SIZE, cfg.hidden_sizes, activation, layer_norm)
+    actor = make_actor(OBSERVATION_SIZE, action_spec, cfg.hidden_sizes, activation, cfg.compile)
+    qvalue = make_qvalue(
+        OBSERVATION_SIZE, ACTION_SIZE, cfg.hidden_sizes, activation, layer_norm, cfg.compile
+    )
     loss, target_updater = make_loss(actor, qvalue, cfg)
     update = make_update(loss, make_optimizers(loss, cfg.lr, fused=cfg.fused_adam), cfg)
 
