@@ -217,9 +217,6 @@ class TrainingState:
     counters."""
 
     actor: Any
-    # what evaluations judge and best.pt/solved.pt keep: the actor itself, or a running average
-    # of its parameters (train.policy_average; its own module, of the actor's shape)
-    policy: Any
     loss: SACLoss
     target_updater: SoftUpdate
     optimizers: dict[str, torch.optim.Optimizer]
@@ -245,7 +242,6 @@ class TrainingState:
             run.last,
             {
                 "actor": self.actor.state_dict(),
-                "policy": self.policy.state_dict(),
                 "loss": self.loss.state_dict(),
                 "optimizers": {k: opt.state_dict() for k, opt in self.optimizers.items()},
                 "progress": asdict(self.progress) | {"last_checkpoint": frames},
@@ -276,7 +272,6 @@ class TrainingState:
                 f"this configuration's {self.env.observation_size}"
             )
         load_state(self.actor, saved["actor"], run.last)
-        load_state(self.policy, saved.get("policy", saved["actor"]), run.last)
         load_state(self.loss, saved["loss"], run.last)
         for key, opt in self.optimizers.items():
             load_state(opt, saved["optimizers"][key], run.last)
@@ -289,5 +284,5 @@ class TrainingState:
         return saved["rng"]["torch"]
 
     def save_policy(self, path: Path, metrics: dict[str, Any]) -> None:
-        """``best.pt`` or ``solved.pt``: the evaluated policy and the evaluation that chose it."""
-        save_checkpoint(path, {"actor": self.policy.state_dict(), "metrics": metrics})
+        """``best.pt`` or ``solved.pt``: the actor and the evaluation that chose it."""
+        save_checkpoint(path, {"actor": self.actor.state_dict(), "metrics": metrics})

@@ -127,11 +127,6 @@ class TrainLoopConfig:
     # otherwise train to total_frames and evaluate best.pt, the best evaluation return
     stop_when_solved: bool = True
     threads: int = 2  # torch intra-op threads
-    # > 0: evaluate (and keep as best.pt, solved.pt) an exponential moving average of the
-    # actor's parameters, moved this fraction of the way to the actor after each batch of
-    # updates (Polyak averaging of the iterates), instead of the actor itself; training is the
-    # same either way
-    policy_average: float = 0.0
 
     def check(self, prefix: str = "train") -> None:
         for name in ("total_frames", "steps_per_batch", "eval_every_frames"):
@@ -150,12 +145,6 @@ class TrainLoopConfig:
             ">= 1",
         )
         require(1 <= self.threads <= 1024, f"{prefix}.threads", self.threads, "1..1024")
-        require(
-            0 <= self.policy_average <= 1,
-            f"{prefix}.policy_average",
-            self.policy_average,
-            "0 (the actor itself) .. 1",
-        )
 
 
 @dataclass

@@ -12,7 +12,6 @@ SIGINT or SIGTERM finishes the current batch of updates, writes a checkpoint and
 
 from __future__ import annotations
 
-import copy
 import signal
 import sys
 import time
@@ -130,7 +129,6 @@ def make_training_state(cfg: schema.TrainConfig, flow) -> TrainingState:
     optimizers = make_optimizers(loss, cfg.agent.lr, fused=cfg.agent.fused_adam)
     return TrainingState(
         actor=actor,
-        policy=copy.deepcopy(actor) if cfg.train.policy_average > 0 else actor,
         loss=loss,
         target_updater=target_updater,
         optimizers=optimizers,
@@ -170,10 +168,6 @@ def update(state: TrainingState, cfg: schema.TrainConfig, logs: Logs, clock: Pha
         state.target_updater.step()
         progress.updates += 1
     progress.updates_owed -= steps
-    if steps and state.policy is not state.actor:  # the running average of the iterates
-        with torch.no_grad():
-            averaged, current = list(state.policy.parameters()), list(state.actor.parameters())
-            torch._foreach_lerp_(averaged, current, cfg.train.policy_average)
     clock.lap("update")
     if steps:
         if not all(torch.isfinite(v).all() for v in losses.values()):
@@ -195,7 +189,7 @@ def evaluate_and_keep_best(
     to meet the bar); log the row. Returns whether it met the bar."""
     progress = state.progress
     progress.last_eval = progress.frames
-    evaluation = evaluate_policy(eval_env, state.policy)
+    evaluation = evaluate_policy(eval_env, state.actor)
     metrics = evaluation.metrics
     solved = is_solved(metrics, cfg.solved)
     metrics.update(frames=progress.frames, updates=progress.updates, solved=solved)

@@ -15,12 +15,10 @@ import torch
 from tests.conftest import ROOT, TINY_TRAIN, run_module
 
 # Longer than the shared tiny run so that a signal lands part way; checkpoints every batch.
-# The evaluated policy is an average of the actor's iterates, which a resume must carry on.
 RUN = [
     *TINY_TRAIN,
     "train.total_frames=8192",
     "train.checkpoint_every_frames=2048",
-    "train.policy_average=0.5",
     "eval.figures=false",
 ]
 
@@ -57,11 +55,7 @@ def reference(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("whole") / "run"
     result = run_module("migration.train", *RUN, f"hydra.run.dir={run_dir}")
     assert result.returncode == 0, result.stderr[-2000:]
-    return (*finished(run_dir), run_dir)
-
-
-def reference_dir(reference):
-    return reference[-1]
+    return finished(run_dir)
 
 
 def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path, reference):
@@ -79,7 +73,7 @@ def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path, reference):
     result = run_module("migration.train", f"resume={run_dir}")
     assert result.returncode == 0, result.stderr[-2000:]
     progress, buffer_size, rows, metrics = finished(run_dir)
-    ref_progress, ref_buffer_size, ref_rows, ref_metrics, _ = reference
+    ref_progress, ref_buffer_size, ref_rows, ref_metrics = reference
     assert progress["frames"] == ref_progress["frames"] == 8192
     assert progress["updates"] == ref_progress["updates"]
     assert buffer_size == ref_buffer_size == 8192
@@ -106,7 +100,7 @@ def test_sigkill_leaves_loadable_files_and_resume_finishes(tmp_path, reference):
     result = run_module("migration.train", f"resume={run_dir}")
     assert result.returncode == 0, result.stderr[-2000:]
     progress, buffer_size, rows, metrics = finished(run_dir)
-    ref_progress, ref_buffer_size, ref_rows, ref_metrics, _ = reference
+    ref_progress, ref_buffer_size, ref_rows, ref_metrics = reference
     assert progress["frames"] == ref_progress["frames"]
     assert buffer_size == ref_buffer_size
     assert rows == ref_rows
@@ -118,29 +112,8 @@ def test_same_seed_gives_identical_runs(tmp_path, reference):
     result = run_module("migration.train", *RUN, f"hydra.run.dir={run_dir}")
     assert result.returncode == 0, result.stderr[-2000:]
     _, _, rows, metrics = finished(run_dir)
-    _, _, ref_rows, ref_metrics, _ = reference
+    _, _, ref_rows, ref_metrics = reference
     assert rows == ref_rows and metrics == ref_metrics
-
-
-def test_the_policy_average_changes_what_is_evaluated_not_what_is_trained(tmp_path, reference):
-    run_dir = tmp_path / "actor"
-    plain = [arg for arg in RUN if not arg.startswith("train.policy_average")]
-    result = run_module("migration.train", *plain, f"hydra.run.dir={run_dir}")
-    assert result.returncode == 0, result.stderr[-2000:]
-    progress, _, rows, _ = finished(run_dir)
-    ref_progress, _, ref_rows, _, _ = reference
-    assert rows == ref_rows and progress["updates"] == ref_progress["updates"]
-    plain_last = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=True)
-    averaged_last = torch.load(
-        reference_dir(reference) / "checkpoints" / "last.pt", weights_only=True
-    )
-    for key, value in plain_last["actor"].items():
-        assert torch.equal(value, averaged_last["actor"][key])  # the same actor
-        assert torch.equal(value, plain_last["policy"][key])  # evaluated as it is
-    assert any(  # evaluated as an average of its iterates
-        not torch.equal(value, averaged_last["policy"][key])
-        for key, value in averaged_last["actor"].items()
-    )
 
 
 class Payload:
