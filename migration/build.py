@@ -133,7 +133,6 @@ def make_networks(cfg: SACConfig, env: MigrationEnv, device: str) -> tuple[Any, 
         env.action_spec.shape[-1],
         cfg.hidden_sizes,
         cfg.activation,
-        cfg.critic_layer_norm,
         cfg.compile,
     )
     return actor.to(device), qvalue.to(device)

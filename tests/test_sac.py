@@ -113,7 +113,7 @@ def first_update(activation: str, compile: bool, relu_class: type | None = None)
     cfg = SACConfig(hidden_sizes=[16], fused_adam=True, activation=activation, compile=compile)
     action_spec = Bounded(-1.0, 1.0, shape=(2,))
     actor = make_actor(OBSERVATION_SIZE, action_spec, cfg.hidden_sizes, activation, compile)
-    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes, activation, compiled=compile)
+    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes, activation, compile)
     if relu_class is not None:  # swap the networks' activation modules
         for network in (actor, qvalue):
             for parent in network.modules():

@@ -100,10 +100,6 @@ class SACConfig:
     # The hidden layers' nonlinearity (ACTIVATIONS). Under `compile` a smooth one is much faster
     # on the CPU: ReLU's backward saves bool masks, whose compiled stores are slow there.
     activation: str = "relu"
-    # LayerNorm after each hidden layer of the critics, before the activation (Ba et al. 2016):
-    # it keeps the Q networks' features at one scale while their targets move, which is known to
-    # allow larger learning rates (Ball et al. 2023, Nauman et al. 2024)
-    critic_layer_norm: bool = False
     lr: float = 3e-4  # Adam, actor, critics and alpha
     lr_final: float | None = None  # if set, lr falls to this along a cosine over train.total_frames
     gamma: float = 0.99
@@ -221,21 +217,14 @@ def make_qvalue(
     action_size: int,
     hidden_sizes: list[int],
     activation: str = "relu",
-    layer_norm: bool = False,
     compiled: bool = False,
 ):
-    """Critic ``(observation [N, D], action [N, A]) -> state_action_value [N, 1]``, with a
-    LayerNorm before each hidden activation if ``layer_norm``."""
-    norm = {
-        "norm_class": nn.LayerNorm,
-        "norm_kwargs": [{"normalized_shape": h} for h in hidden_sizes],
-    }
+    """Critic ``(observation [N, D], action [N, A]) -> state_action_value [N, 1]``."""
     net = MLP(
         in_features=observation_size + action_size,
         out_features=1,
         num_cells=list(hidden_sizes),
         activation_class=activation_class(activation, compiled),
-        **(norm if layer_norm else {}),
     )
     return ValueOperator(net, in_keys=["action", "observation"])
 

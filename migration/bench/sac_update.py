@@ -73,7 +73,7 @@ def replay_batch(batch_size: int, generator: torch.Generator) -> TensorDict:
 
 
 def make_mode(
-    mode: str, width: int, activation: str = "relu", layer_norm: bool = False
+    mode: str, width: int, activation: str = "relu"
 ) -> Callable[[TensorDictBase], TensorDictBase]:
     """One update of the default agent at ``2 x width`` with ``activation``, run as ``mode``,
     with its target update (``SoftUpdate.step``)."""
@@ -81,7 +81,6 @@ def make_mode(
     cfg = SACConfig(
         hidden_sizes=[width, width],
         activation=activation,
-        critic_layer_norm=layer_norm,
         lr=1e-3,
         tau=0.05,
         alpha_init=0.005,
@@ -90,9 +89,7 @@ def make_mode(
     )
     action_spec = Bounded(-1.0, 1.0, shape=(ACTION_SIZE,))
     actor = make_actor(OBSERVATION_SIZE, action_spec, cfg.hidden_sizes, activation, cfg.compile)
-    qvalue = make_qvalue(
-        OBSERVATION_SIZE, ACTION_SIZE, cfg.hidden_sizes, activation, layer_norm, cfg.compile
-    )
+    qvalue = make_qvalue(OBSERVATION_SIZE, ACTION_SIZE, cfg.hidden_sizes, activation, cfg.compile)
     loss, target_updater = make_loss(actor, qvalue, cfg)
     update = make_update(loss, make_optimizers(loss, cfg.lr, fused=cfg.fused_adam), cfg)
 
