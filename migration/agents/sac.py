@@ -329,7 +329,10 @@ def _compiled_total_loss(loss: SACLoss):
     eager update, so that ``seed`` decides it and a compiled update's losses and gradients are
     the eager update's up to float rounding. (AOTAutograd's ``aggressive_recomputation``, which
     would spare ReLU's bool masks, also recomputes those draws in the backward: the actor's
-    gradients then come from other noise than its loss. A smooth ``activation`` has no masks.)
+    gradients then come from other noise than its loss; :class:`CompilableReLU` spares them.)
+    Unlike the eager update's, the compiled update's rounding depends on the thread count (its
+    matrix products split their sums among threads otherwise), so a compiled training takes
+    another path with each ``train.threads``.
     """
 
     @torch.compile(dynamic=False)
