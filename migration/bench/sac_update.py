@@ -77,6 +77,8 @@ def make_mode(
 ) -> Callable[[TensorDictBase], TensorDictBase]:
     """One update of the default agent at ``2 x width`` with ``activation``, run as ``mode``,
     with its target update (``SoftUpdate.step``)."""
+    # compiled code is reused across losses and thread counts; each mode compiles its own
+    torch._dynamo.reset()
     torch.manual_seed(0)
     cfg = SACConfig(
         hidden_sizes=[width, width],
