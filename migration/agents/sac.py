@@ -21,6 +21,8 @@ from torchrl.objectives import SACLoss, SoftUpdate
 from migration.checks import require
 
 
+# CompilableReLU's two operators: ReLU, whose autograd saves its output, and the backward that
+# reads it; each with a vmap rule (SACLoss runs the twin critics under vmap).
 @torch.library.custom_op("migration::relu", mutates_args=())
 def _relu(x: torch.Tensor) -> torch.Tensor:
     return torch.relu(x)
@@ -97,8 +99,7 @@ class SACConfig:
 
     name: str = "sac"
     hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])  # MLP, actor and Q
-    # The hidden layers' nonlinearity (ACTIVATIONS). Under `compile` a smooth one is much faster
-    # on the CPU: ReLU's backward saves bool masks, whose compiled stores are slow there.
+    # The hidden layers' nonlinearity (ACTIVATIONS); under `compile`, ReLU is CompilableReLU.
     activation: str = "relu"
     lr: float = 3e-4  # Adam, actor, critics and alpha
     lr_final: float | None = None  # if set, lr falls to this along a cosine over train.total_frames
@@ -122,9 +123,10 @@ class SACConfig:
     # path, and seed 0 of the default config with it had not met the bar by 600k frames where
     # plain Adam meets it at 440k (docs/benchmarks.md).
     fused_adam: bool = False
-    # torch.compile the loss and its backward. Off: on this 2-core AVX-512 CPU (torch 2.13) the
-    # compiled update is at best a few % faster than the eager one and takes tens of seconds
-    # to compile (docs/benchmarks.md); worth trying on other machines and on CUDA.
+    # torch.compile the loss and its backward: 1.7x the eager update on this 2-core CPU, 6-13 s
+    # to compile. Off by default: a compiled training takes another path (other rounding, and
+    # another with each train.threads), and on the five seeds it met the bar on three where
+    # the eager default meets it on four (docs/benchmarks.md).
     compile: bool = False
 
     def check(self, prefix: str = "agent") -> None:
@@ -330,9 +332,9 @@ def _compiled_total_loss(loss: SACLoss):
     the eager update's up to float rounding. (AOTAutograd's ``aggressive_recomputation``, which
     would spare ReLU's bool masks, also recomputes those draws in the backward: the actor's
     gradients then come from other noise than its loss; :class:`CompilableReLU` spares them.)
-    Unlike the eager update's, the compiled update's rounding depends on the thread count (its
-    matrix products split their sums among threads otherwise), so a compiled training takes
-    another path with each ``train.threads``.
+    Unlike the eager update's, the compiled update's rounding depends on the thread count
+    (2x256 parameters 8e-5 apart after 30 updates on one and on two threads, eager ones equal),
+    so a compiled training takes another path with each ``train.threads``.
     """
 
     @torch.compile(dynamic=False)
