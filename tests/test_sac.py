@@ -42,12 +42,23 @@ def transitions(terminated: bool, truncated: bool) -> TensorDict:
     )
 
 
+def networks(cfg: SACConfig) -> tuple:
+    """The actor and the Q network of ``cfg``, for the test transitions."""
+    actor = make_actor(
+        OBSERVATION_SIZE,
+        Bounded(-1.0, 1.0, shape=(2,)),
+        cfg.hidden_sizes,
+        cfg.activation,
+        cfg.compile,
+    )
+    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes, cfg.activation, cfg.compile)
+    return actor, qvalue
+
+
 def critic_loss(timeout_is_terminal: bool, batch: TensorDict) -> float:
     torch.manual_seed(0)  # same networks, same sampled next actions
     cfg = SACConfig(hidden_sizes=[16], timeout_is_terminal=timeout_is_terminal)
-    actor = make_actor(OBSERVATION_SIZE, Bounded(-1.0, 1.0, shape=(2,)), cfg.hidden_sizes)
-    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes)
-    loss, _ = make_loss(actor, qvalue, cfg)
+    loss, _ = make_loss(*networks(cfg), cfg)
     return loss(batch)["loss_qvalue"].item()
 
 
@@ -73,25 +84,17 @@ def test_learning_rate_is_constant_or_falls_along_a_cosine_to_its_final_value():
 
 @pytest.mark.parametrize("activation, module", [("relu", nn.ReLU), ("silu", nn.SiLU)])
 def test_the_networks_use_the_activation_asked_for(activation, module):
-    actor = make_actor(OBSERVATION_SIZE, Bounded(-1.0, 1.0, shape=(2,)), [16, 16], activation)
-    qvalue = make_qvalue(OBSERVATION_SIZE, 2, [16, 16], activation)
-    for network in (actor, qvalue):
+    for network in networks(SACConfig(hidden_sizes=[16, 16], activation=activation)):
         nonlinear = [m for m in network.modules() if isinstance(m, (nn.ReLU, nn.SiLU, nn.ELU))]
         assert len(nonlinear) == 2 and all(type(m) is module for m in nonlinear)
 
 
-def trained_parameters(
-    fused: bool, updates: int = 3, activation: str = "relu", compile: bool = False
-) -> torch.Tensor:
+def trained_parameters(fused: bool, updates: int = 3) -> torch.Tensor:
     """All parameters of the loss (actor, critics, targets, alpha), flat, after a few updates
     from the same seed."""
     torch.manual_seed(0)
-    cfg = SACConfig(hidden_sizes=[16], fused_adam=fused, activation=activation, compile=compile)
-    actor = make_actor(
-        OBSERVATION_SIZE, Bounded(-1.0, 1.0, shape=(2,)), cfg.hidden_sizes, activation
-    )
-    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes, activation)
-    loss, _ = make_loss(actor, qvalue, cfg)
+    cfg = SACConfig(hidden_sizes=[16], fused_adam=fused)
+    loss, _ = make_loss(*networks(cfg), cfg)
     update = make_update(loss, make_optimizers(loss, cfg.lr, fused=cfg.fused_adam), cfg)
     for _ in range(updates):
         losses = update(transitions(terminated=False, truncated=False))
@@ -111,9 +114,7 @@ def first_update(activation: str, compile: bool, relu_class: type | None = None)
     """The losses and gradients ``[P]`` of one update from the same seed."""
     torch.manual_seed(0)
     cfg = SACConfig(hidden_sizes=[16], fused_adam=True, activation=activation, compile=compile)
-    action_spec = Bounded(-1.0, 1.0, shape=(2,))
-    actor = make_actor(OBSERVATION_SIZE, action_spec, cfg.hidden_sizes, activation, compile)
-    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes, activation, compile)
+    actor, qvalue = networks(cfg)
     if relu_class is not None:  # swap the networks' activation modules
         for network in (actor, qvalue):
             for parent in network.modules():

@@ -194,12 +194,7 @@ def make_actor(
     """
     action_size = action_spec.shape[-1]
     net = nn.Sequential(
-        MLP(
-            in_features=observation_size,
-            out_features=2 * action_size,
-            num_cells=list(hidden_sizes),
-            activation_class=activation_class(activation, compiled),
-        ),
+        _mlp(observation_size, 2 * action_size, hidden_sizes, activation, compiled),
         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
     )
     module = TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"])
@@ -222,13 +217,20 @@ def make_qvalue(
     compiled: bool = False,
 ):
     """Critic ``(observation [N, D], action [N, A]) -> state_action_value [N, 1]``."""
-    net = MLP(
-        in_features=observation_size + action_size,
-        out_features=1,
+    net = _mlp(observation_size + action_size, 1, hidden_sizes, activation, compiled)
+    return ValueOperator(net, in_keys=["action", "observation"])
+
+
+def _mlp(
+    in_features: int, out_features: int, hidden_sizes: list[int], activation: str, compiled: bool
+) -> MLP:
+    """The actor's and the critics' network: ``hidden_sizes`` layers of ``activation``."""
+    return MLP(
+        in_features=in_features,
+        out_features=out_features,
         num_cells=list(hidden_sizes),
         activation_class=activation_class(activation, compiled),
     )
-    return ValueOperator(net, in_keys=["action", "observation"])
 
 
 def make_loss(actor, qvalue, cfg: Any) -> tuple[SACLoss, SoftUpdate]:
