@@ -77,8 +77,6 @@ def make_mode(
 ) -> Callable[[TensorDictBase], TensorDictBase]:
     """One update of the default agent at ``2 x width`` with ``activation``, run as ``mode``,
     with its target update (``SoftUpdate.step``)."""
-    # compiled code is reused across losses and thread counts; each mode compiles its own
-    torch._dynamo.reset()
     torch.manual_seed(0)
     cfg = SACConfig(
         hidden_sizes=[width, width],
@@ -142,6 +140,9 @@ def measure(
 ) -> list[Record]:
     """Interleaved rounds of every mode at one width, activation, batch size and thread count."""
     torch.set_num_threads(threads)
+    # compiled code would be reused from the last measurement (another thread count): this one
+    # compiles its own, once, before any mode is timed
+    torch._dynamo.reset()
     tag = f"2x{width}/{activation}/batch={batch_size}/threads={threads}"
     generator = torch.Generator().manual_seed(0)
     batches = [replay_batch(batch_size, generator) for _ in range(4)]
