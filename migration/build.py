@@ -8,10 +8,11 @@ from typing import Any
 
 import torch
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.data.postprocs import MultiStep
 
 from migration import schema
+from migration.agents.replay import PrioritizedSampler
 from migration.agents.sac import SACConfig, make_actor, make_qvalue
 from migration.envs import MigrationEnv, TaskParams
 from migration.flows import Flow
@@ -139,8 +140,16 @@ def make_networks(cfg: SACConfig, env: MigrationEnv, device: str) -> tuple[Any, 
 
 
 def make_replay_buffer(cfg: SACConfig, device: str) -> TensorDictReplayBuffer:
+    """Uniform replay, or prioritized with ``cfg.priority_alpha > 0``."""
+    sampler = (
+        PrioritizedSampler(cfg.buffer_size, cfg.priority_alpha, cfg.priority_beta)
+        if cfg.priority_alpha > 0
+        else RandomSampler()
+    )
     return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(cfg.buffer_size, device=device), batch_size=cfg.batch_size
+        storage=LazyTensorStorage(cfg.buffer_size, device=device),
+        sampler=sampler,
+        batch_size=cfg.batch_size,
     )
 
 

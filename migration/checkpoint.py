@@ -168,7 +168,12 @@ def save_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> dict[str, An
         for path in sorted(directory.rglob("*"))
         if path.is_file()
     }
-    return {"size": size, "writer": dict(buffer.writer.state_dict()), "files": files}
+    return {
+        "size": size,
+        "writer": dict(buffer.writer.state_dict()),
+        "sampler": dict(buffer.sampler.state_dict()),  # prioritized replay's priorities
+        "files": files,
+    }
 
 
 def load_buffer(buffer: TensorDictReplayBuffer, directory: Path, saved: dict[str, Any]) -> None:
@@ -195,6 +200,7 @@ def load_buffer(buffer: TensorDictReplayBuffer, directory: Path, saved: dict[str
             )
         buffer.extend(data.clone())
     buffer.writer.load_state_dict(saved["writer"])
+    buffer.sampler.load_state_dict(saved.get("sampler", {}))  # none before prioritized replay
 
 
 @dataclass

@@ -28,6 +28,7 @@ from torchrl.record.loggers.tensorboard import TensorboardLogger
 from tqdm import tqdm
 
 from migration import build, schema
+from migration.agents.replay import update_priorities
 from migration.agents.sac import (
     learning_rate,
     make_loss,
@@ -164,7 +165,9 @@ def update(state: TrainingState, cfg: schema.TrainConfig, logs: Logs, clock: Pha
     set_learning_rate(state.optimizers, lr)  # from progress alone, so resuming keeps it
     steps = int(progress.updates_owed)
     for _ in range(steps):
-        losses = state.update(state.buffer.sample())
+        batch = state.buffer.sample()
+        losses = state.update(batch)  # writes each transition's TD error into the batch
+        update_priorities(state.buffer, batch)
         state.target_updater.step()
         progress.updates += 1
     progress.updates_owed -= steps

@@ -111,7 +111,7 @@ def test_an_update_is_deterministic_for_a_seed_and_fused_adam_computes_the_same_
 
 
 def first_update(activation: str, compile: bool, relu_class: type | None = None):
-    """The losses and gradients ``[P]`` of one update from the same seed."""
+    """The losses, gradients ``[P]`` and TD errors ``[B]`` of one update from the same seed."""
     torch.manual_seed(0)
     cfg = SACConfig(hidden_sizes=[16], fused_adam=True, activation=activation, compile=compile)
     actor, qvalue = networks(cfg)
@@ -123,10 +123,11 @@ def first_update(activation: str, compile: bool, relu_class: type | None = None)
                         setattr(parent, name, relu_class())
     loss, _ = make_loss(actor, qvalue, cfg)
     update = make_update(loss, make_optimizers(loss, cfg.lr, fused=True), cfg)
-    losses = torch.stack(list(update(transitions(terminated=False, truncated=False)).values()))
+    batch = transitions(terminated=False, truncated=False)
+    losses = torch.stack(list(update(batch).values()))
     # the update leaves its gradients in .grad (the next one clears them)
     grads = torch.cat([p.grad.flatten() for p in loss.parameters() if p.grad is not None])
-    return losses, grads
+    return losses, grads, batch["td_error"]  # written into the batch, for prioritized replay
 
 
 def test_the_compilable_relu_is_nn_relu_to_the_bit_when_eager():
@@ -136,9 +137,10 @@ def test_the_compilable_relu_is_nn_relu_to_the_bit_when_eager():
 
 @pytest.mark.parametrize("activation", ["relu", "silu"])
 def test_the_compiled_update_computes_the_eager_losses_and_gradients(activation):
-    (eager_losses, eager_grads) = first_update(activation, compile=False)
-    (losses, grads) = first_update(activation, compile=True)
+    (eager_losses, eager_grads, eager_td_error) = first_update(activation, compile=False)
+    (losses, grads, td_error) = first_update(activation, compile=True)
     # the same random draws (from torch's generator) and parameters: equal up to float rounding
     assert torch.allclose(eager_losses, losses, rtol=1e-5, atol=1e-7)
     assert torch.allclose(eager_grads, grads, rtol=1e-4, atol=1e-6)
     assert grads.abs().max() > 1e-3
+    assert td_error.shape == (BATCH,) and torch.allclose(eager_td_error, td_error, rtol=1e-5)

@@ -113,6 +113,11 @@ class SACConfig:
     loss_function: str = "l2"  # critic loss: l2 or smooth_l1
     updates_per_frame: float = 1.0  # gradient updates per environment frame (agent step)
     n_steps: int = 1  # n-step TD targets (TorchRL's MultiStep); 1 is plain SAC
+    # Prioritized replay (migration.agents.replay, Schaul et al. 2016): transitions drawn in
+    # proportion to |TD error| ** priority_alpha (0: uniformly), the loss weighed by importance
+    # weights of exponent priority_beta.
+    priority_alpha: float = 0.0
+    priority_beta: float = 0.4
     # The TD target stops at a timeout as at any other end: time is in the observation, so
     # t = t_max is a terminal state of the task (Pardo et al. 2018), not a cut-off to bootstrap.
     timeout_is_terminal: bool = True
@@ -179,6 +184,9 @@ class SACConfig:
             "0 < updates_per_frame <= 64",
         )
         require(1 <= self.n_steps <= 100, f"{prefix}.n_steps", self.n_steps, "1..100")
+        for name in ("priority_alpha", "priority_beta"):
+            value = getattr(self, name)
+            require(0 <= value <= 1, f"{prefix}.{name}", value, "0 <= exponent <= 1")
 
 
 def make_actor(

@@ -1,0 +1,98 @@
+"""Prioritized replay: draws in proportion to the priorities, weights, checkpoints, resume."""
+
+import csv
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+
+from migration.agents.replay import BLOCK, PrioritizedSampler, update_priorities
+from migration.checkpoint import load_buffer, save_buffer
+from tests.conftest import TINY_TRAINING, run_module
+
+ALPHA, BETA = 0.5, 0.4
+
+
+def prioritized_buffer(capacity: int, size: int, batch_size: int = 64) -> TensorDictReplayBuffer:
+    buffer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(capacity),
+        sampler=PrioritizedSampler(capacity, ALPHA, BETA),
+        batch_size=batch_size,
+    )
+    buffer.extend(TensorDict(slot=torch.arange(size), batch_size=[size]))
+    return buffer
+
+
+def test_draws_follow_the_priorities_and_carry_their_importance_weights():
+    # three blocks and a part of a fourth, slot i with TD error i % 4 (0 gives only eps)
+    size = 3 * BLOCK + 17
+    buffer = prioritized_buffer(4 * BLOCK, size, batch_size=200_000)
+    slots = torch.arange(size)
+    update_priorities(buffer, TensorDict(index=slots, td_error=(slots % 4).float()))
+    torch.manual_seed(0)
+    batch = buffer.sample()
+    assert torch.equal(batch["slot"], batch["index"])  # the storage's own slots
+    assert batch["index"].max() < size  # never an empty slot
+    priority = ((slots % 4).double() + 1e-6) ** ALPHA
+    drawn = torch.bincount(batch["slot"] % 4, minlength=4).double() / len(batch)
+    expected = torch.stack([priority[slots % 4 == k].sum() for k in range(4)]) / priority.sum()
+    assert torch.allclose(drawn, expected, atol=0.005)  # 200k draws: sigma about 0.001
+    weight = (priority[batch["slot"]] / priority.min()) ** -BETA
+    assert torch.allclose(batch["priority_weight"].double(), weight, rtol=1e-6)
+
+
+def test_a_new_transition_gets_the_largest_priority_so_far():
+    buffer = prioritized_buffer(100, 10)
+    update_priorities(buffer, TensorDict(index=torch.arange(10), td_error=torch.arange(10.0)))
+    buffer.extend(TensorDict(slot=torch.tensor([10]), batch_size=[1]))
+    priority = buffer.sampler.priority.view(-1)
+    assert priority[10] == priority[:10].max() == (9.0 + 1e-6) ** ALPHA
+
+
+def test_the_priorities_round_trip_through_a_checkpoint_buffer(tmp_path):
+    buffer = prioritized_buffer(4 * BLOCK, 2 * BLOCK + 5)
+    for _ in range(5):
+        batch = buffer.sample()
+        update_priorities(buffer, batch.set("td_error", torch.rand(len(batch))))
+    saved = save_buffer(buffer, tmp_path / "buffer")
+    restored = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(4 * BLOCK),
+        sampler=PrioritizedSampler(4 * BLOCK, ALPHA, BETA),
+        batch_size=64,
+    )
+    load_buffer(restored, tmp_path / "buffer", saved)
+    assert torch.equal(restored.sampler.priority, buffer.sampler.priority)
+    assert restored.sampler.max_priority == buffer.sampler.max_priority
+    draws = []
+    for each in (buffer, restored):
+        torch.manual_seed(1)
+        draws.append(each.sample())
+    assert torch.equal(draws[0]["index"], draws[1]["index"])
+    assert torch.equal(draws[0]["priority_weight"], draws[1]["priority_weight"])
+
+
+@pytest.mark.parametrize("exponent", ["agent.priority_alpha=1.5", "agent.priority_beta=-0.1"])
+def test_an_exponent_outside_0_1_is_refused_naming_it(tmp_path, exponent):
+    result = run_module("migration.train", exponent, f"hydra.run.dir={tmp_path / 'run'}")
+    assert result.returncode == 2
+    assert exponent.split("=")[0] in result.stderr and "0 <= exponent <= 1" in result.stderr
+
+
+def evaluations(run_dir) -> list[dict]:
+    with open(run_dir / "evaluations.csv", newline="") as file:
+        return [{k: r[k] for k in ("frames", "updates", "return")} for r in csv.DictReader(file)]
+
+
+def test_a_prioritized_run_resumed_from_its_checkpoint_equals_the_whole_run(tmp_path):
+    run = [*TINY_TRAINING, "agent.priority_alpha=0.6", "eval.figures=false"]
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    for run_dir, frames in ((whole, 4096), (part, 2048)):
+        result = run_module(
+            "migration.train", *run, f"train.total_frames={frames}", f"hydra.run.dir={run_dir}"
+        )
+        assert result.returncode == 0, result.stderr[-2000:]
+    result = run_module("migration.train", f"resume={part}", "train.total_frames=4096")
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert evaluations(part) == evaluations(whole)
+    assert len(evaluations(whole)) >= 3
