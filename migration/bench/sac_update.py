@@ -21,6 +21,11 @@ Each mode is measured with every hidden-layer activation asked for (``--activati
 ``agent.activation``): ReLU's backward keeps bool masks, which the compiled update stores
 slowly on the CPU, so the compiled figures depend on it.
 Records: ``sac/<mode>/2x<w>/<activation>/batch=<b>/threads=<t>`` in updates/s.
+
+Beside the updates, the draw of each update's batch from the replay buffer, filled with
+``--stored`` transitions shaped like the training's: ``sac/replay/<uniform|prioritized>/
+batch=<b>/threads=<t>`` in ms a draw (for prioritized replay, with the update of the drawn
+transitions' priorities, ``agent.priority_alpha``).
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded
 
+from migration.agents.replay import update_priorities
 from migration.agents.sac import (
     ACTIVATIONS,
     SACConfig,
@@ -46,6 +52,7 @@ from migration.agents.sac import (
 )
 from migration.bench.arguments import positive_int, positive_ints
 from migration.bench.records import Record, report
+from migration.build import make_replay_buffer
 
 OBSERVATION_SIZE, ACTION_SIZE = 7, 2  # the double gyre's observation with the goal vector
 MODES = ("eager", "fused", "bf16", "compiled")
@@ -171,6 +178,35 @@ def measure(
     return records
 
 
+def replay_draws(stored: int, batch_size: int, threads: int, rounds: int) -> list[Record]:
+    """ms a replay batch ``[B]`` takes to draw from a buffer of ``stored`` transitions, for
+    uniform and for prioritized replay (with its priority update), in interleaved rounds."""
+    torch.set_num_threads(threads)
+    generator = torch.Generator().manual_seed(0)
+    buffers = {}
+    for kind, alpha in (("uniform", 0.0), ("prioritized", 0.6)):
+        cfg = SACConfig(
+            batch_size=batch_size, buffer_size=max(stored, 1_000_000), priority_alpha=alpha
+        )
+        buffers[kind] = make_replay_buffer(cfg, "cpu")
+        for start in range(0, stored, 65_536):
+            buffers[kind].extend(replay_batch(min(65_536, stored - start), generator))
+    draws = 20
+    seconds: dict[str, list[float]] = {kind: [] for kind in buffers}
+    for _ in range(rounds + 1):  # the first round warms up
+        for kind, buffer in buffers.items():
+            start = time.perf_counter()
+            for _ in range(draws):
+                batch = buffer.sample()
+                update_priorities(buffer, batch.set("td_error", torch.rand(batch_size)))
+            seconds[kind].append((time.perf_counter() - start) / draws)
+    tag = f"batch={batch_size}/threads={threads}"
+    return [
+        Record(f"sac/replay/{kind}/{tag}", 1e3 * statistics.median(s[1:]), "ms")
+        for kind, s in seconds.items()
+    ]
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.bench sac", description=__doc__)
     parser.add_argument("--json", help="write the records to this file")
@@ -192,10 +228,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--updates", type=positive_int, default=20, help="updates per mode and round"
     )
+    parser.add_argument(
+        "--stored",
+        type=positive_int,
+        default=600_000,
+        help="transitions in the replay buffer the draws are timed from",
+    )
     args = parser.parse_args(argv)
     if args.quick:
         args.widths, args.batches, args.threads = "16", "32", "1"
         args.modes, args.rounds, args.updates, args.activations = "eager,fused", 3, 4, "relu"
+        args.stored = 4096
     modes, activations = args.modes.split(","), args.activations.split(",")
     for asked, known, what in ((modes, MODES, "modes"), (activations, ACTIVATIONS, "activations")):
         unknown = sorted(set(asked) - set(known))
@@ -203,6 +246,11 @@ def main(argv: list[str] | None = None) -> None:
             parser.error(f"unknown {what} {unknown}; choose from {tuple(known)}")
     records = []
     for threads in map(int, args.threads.split(",")):
+        for batch_size in map(int, args.batches.split(",")):
+            group = replay_draws(args.stored, batch_size, threads, args.rounds)
+            for record in group:
+                print(record, flush=True)
+            records += group
         for width in map(int, args.widths.split(",")):
             for activation in activations:
                 for batch_size in map(int, args.batches.split(",")):
