@@ -1,4 +1,4 @@
-# SAC tuned for wall-clock on a 2-core CPU (see README, "Choices")
+# SAC tuned for wall-clock on a 2-core CPU (docs/choices.md)
 defaults:
   - sac_schema
 
@@ -12,3 +12,4 @@ buffer_size: 1000000
 alpha_init: 0.005
 target_entropy: -2.0
 updates_per_frame: 0.0625
+priority_alpha: 0.6  # prioritized replay, priority_beta 0.4 (docs/choices.md)
