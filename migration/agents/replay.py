@@ -7,9 +7,10 @@ transition by ``w_i = (p_i / min_k p_k) ** -beta`` (the paper's ``(N P(i)) ** -b
 maximum), which SACLoss reads from the batch's ``priority_weight``.
 
 TorchRL's own ``PrioritizedSampler`` keeps its sum tree in a C++ extension that does not load
-against the torch this project pins (an undefined symbol at import), so this one is plain torch:
-the priorities live in blocks of :data:`BLOCK` slots with a running sum per block, and a draw
-picks a block by its sum, then a slot inside it, in two ``searchsorted`` over short prefix sums.
+against torch 2.13 (an undefined symbol at import), so this one is plain torch, its priorities
+on the CPU whatever the storage's device. They live in blocks of :data:`BLOCK` slots with a sum
+per block, and a draw picks a block by its sum, then a slot inside it, in two ``searchsorted``
+over short prefix sums.
 """
 
 from __future__ import annotations
@@ -52,9 +53,9 @@ class PrioritizedSampler(Sampler):
     ) -> None:
         """Set the priorities of slots ``index`` ``[B]`` from their TD errors ``priority``
         ``[B]`` (any sign): ``p = (|delta| + eps) ** alpha``."""
-        value = (priority.detach().reshape(-1).abs().double() + self.eps) ** self.alpha
+        value = (priority.detach().reshape(-1).abs().double().cpu() + self.eps) ** self.alpha
         self.max_priority = max(self.max_priority, float(value.max()))
-        self._set(index.reshape(-1), value)
+        self._set(index.reshape(-1).cpu(), value)
 
     def _set(self, index: torch.Tensor, value: torch.Tensor | float) -> None:
         flat = self.priority.view(-1)
@@ -81,7 +82,8 @@ class PrioritizedSampler(Sampler):
         slot = torch.searchsorted(inside, mass.unsqueeze(-1), right=True).squeeze(-1)
         index = (block * BLOCK + slot.clamp_max_(BLOCK - 1)).clamp_max_(len(storage) - 1)
         weight = (self.priority.view(-1)[index] / self.block_min.min()) ** -self.beta
-        return index, {"priority_weight": weight.float()}
+        device = getattr(storage, "device", "cpu")
+        return index.to(device), {"priority_weight": weight.float().to(device)}
 
     # ---------------------------------------------------------------- state
     def state_dict(self) -> dict[str, Any]:
