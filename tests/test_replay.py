@@ -1,8 +1,8 @@
-"""Prioritized replay: draws in proportion to the priorities, weights, checkpoints, resume."""
+"""Prioritized replay: draws in proportion to the priorities, weights, checkpoints, resume
+(the ranges of its two exponents: tests/test_schema.py)."""
 
 import csv
 
-import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -70,13 +70,6 @@ def test_the_priorities_round_trip_through_a_checkpoint_buffer(tmp_path):
         draws.append(each.sample())
     assert torch.equal(draws[0]["index"], draws[1]["index"])
     assert torch.equal(draws[0]["priority_weight"], draws[1]["priority_weight"])
-
-
-@pytest.mark.parametrize("exponent", ["agent.priority_alpha=1.5", "agent.priority_beta=-0.1"])
-def test_an_exponent_outside_0_1_is_refused_naming_it(tmp_path, exponent):
-    result = run_module("migration.train", exponent, f"hydra.run.dir={tmp_path / 'run'}")
-    assert result.returncode == 2
-    assert exponent.split("=")[0] in result.stderr and "0 <= exponent <= 1" in result.stderr
 
 
 def evaluations(run_dir) -> list[dict]:
