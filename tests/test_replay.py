@@ -4,6 +4,7 @@
 import csv
 
 import torch
+from omegaconf import OmegaConf
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
@@ -77,15 +78,15 @@ def evaluations(run_dir) -> list[dict]:
         return [{k: r[k] for k in ("frames", "updates", "return")} for r in csv.DictReader(file)]
 
 
-def test_a_prioritized_run_resumed_from_its_checkpoint_equals_the_whole_run(tmp_path):
-    run = [*TINY_TRAINING, "agent.priority_alpha=0.6", "eval.figures=false"]
-    whole, part = tmp_path / "whole", tmp_path / "part"
-    for run_dir, frames in ((whole, 4096), (part, 2048)):
-        result = run_module(
-            "migration.train", *run, f"train.total_frames={frames}", f"hydra.run.dir={run_dir}"
-        )
-        assert result.returncode == 0, result.stderr[-2000:]
-    result = run_module("migration.train", f"resume={part}", "train.total_frames=4096")
+def test_a_prioritized_run_resumed_from_its_checkpoint_equals_the_whole_run(tiny_run, tmp_path):
+    # the shared tiny run is the whole run: the default config replays with priorities
+    assert OmegaConf.load(tiny_run / ".hydra" / "config.yaml").agent.priority_alpha > 0
+    part = tmp_path / "part"
+    result = run_module(
+        "migration.train", *TINY_TRAINING, "train.total_frames=2048", f"hydra.run.dir={part}"
+    )
     assert result.returncode == 0, result.stderr[-2000:]
-    assert evaluations(part) == evaluations(whole)
-    assert len(evaluations(whole)) >= 3
+    result = run_module("migration.train", f"resume={part}", "train.total_frames=3072")
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert evaluations(part) == evaluations(tiny_run)
+    assert len(evaluations(tiny_run)) >= 3
