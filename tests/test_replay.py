@@ -15,13 +15,17 @@ from tests.conftest import TINY_TRAINING, run_module
 ALPHA, BETA = 0.5, 0.4
 
 
-def prioritized_buffer(capacity: int, size: int, batch_size: int = 64) -> TensorDictReplayBuffer:
+def prioritized_buffer(
+    capacity: int, size: int = 0, batch_size: int = 64
+) -> TensorDictReplayBuffer:
+    """A prioritized buffer holding ``size`` transitions, each its own slot number."""
     buffer = TensorDictReplayBuffer(
         storage=LazyTensorStorage(capacity),
         sampler=PrioritizedSampler(capacity, ALPHA, BETA),
         batch_size=batch_size,
     )
-    buffer.extend(TensorDict(slot=torch.arange(size), batch_size=[size]))
+    if size:
+        buffer.extend(TensorDict(slot=torch.arange(size), batch_size=[size]))
     return buffer
 
 
@@ -57,11 +61,7 @@ def test_the_priorities_round_trip_through_a_checkpoint_buffer(tmp_path):
         batch = buffer.sample()
         update_priorities(buffer, batch.set("td_error", torch.rand(len(batch))))
     saved = save_buffer(buffer, tmp_path / "buffer")
-    restored = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(4 * BLOCK),
-        sampler=PrioritizedSampler(4 * BLOCK, ALPHA, BETA),
-        batch_size=64,
-    )
+    restored = prioritized_buffer(4 * BLOCK)
     load_buffer(restored, tmp_path / "buffer", saved)
     assert torch.equal(restored.sampler.priority, buffer.sampler.priority)
     assert restored.sampler.max_priority == buffer.sampler.max_priority

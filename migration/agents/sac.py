@@ -130,8 +130,8 @@ class SACConfig:
     fused_adam: bool = False
     # torch.compile the loss and its backward: 1.7x the eager update on this 2-core CPU, 6-13 s
     # to compile. Off by default: a compiled training takes another path (other rounding, and
-    # another with each train.threads), and on the five seeds it met the bar on three where
-    # the eager default meets it on four (docs/benchmarks.md).
+    # another with each train.threads); with prioritized replay it met the bar on all five
+    # seeds, as the eager default does, but with more updates at the median (docs/benchmarks.md).
     compile: bool = False
 
     def check(self, prefix: str = "agent") -> None:

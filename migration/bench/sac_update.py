@@ -184,10 +184,9 @@ def replay_draws(stored: int, batch_size: int, threads: int, rounds: int) -> lis
     torch.set_num_threads(threads)
     generator = torch.Generator().manual_seed(0)
     buffers = {}
-    for kind, alpha in (("uniform", 0.0), ("prioritized", 0.6)):
-        cfg = SACConfig(
-            batch_size=batch_size, buffer_size=max(stored, 1_000_000), priority_alpha=alpha
-        )
+    for kind, alpha in (("uniform", 0.0), ("prioritized", 0.6)):  # 0.6: conf/agent/sac.yaml
+        capacity = max(stored, SACConfig.buffer_size)  # the sampler's arrays at their default size
+        cfg = SACConfig(batch_size=batch_size, buffer_size=capacity, priority_alpha=alpha)
         buffers[kind] = make_replay_buffer(cfg, "cpu")
         for start in range(0, stored, 65_536):
             buffers[kind].extend(replay_batch(min(65_536, stored - start), generator))
