@@ -310,6 +310,14 @@ def validate(cfg: TrainConfig) -> None:
     )
     if cfg.device.startswith("cuda"):
         require(torch.cuda.is_available(), "device", cfg.device, "'cpu': this torch has no CUDA")
+    elif cfg.agent.compile:
+        require(
+            cpp_compiler_found(),
+            "agent.compile",
+            True,
+            "a C++ compiler, which torch.compile on the CPU needs: none found (g++, or $CXX); "
+            "train with agent.compile=false",
+        )
     need, have = replay_buffer_bytes(cfg), physical_memory_bytes()
     require(
         need <= 0.8 * have,
@@ -325,6 +333,17 @@ def replay_buffer_bytes(cfg: TrainConfig) -> int:
     env = cfg.env
     observation = 5 + 2 * env.observe_goal + 2 * env.observe_phase + env.observe_temperature
     return cfg.agent.buffer_size * ((2 * observation + 2 + 1) * 4 + 3)
+
+
+def cpp_compiler_found() -> bool:
+    """Whether Inductor, torch.compile's CPU backend, finds the C++ compiler it builds with."""
+    from torch._inductor.cpp_builder import get_cpp_compiler
+
+    try:
+        get_cpp_compiler()
+    except Exception:  # InvalidCxxCompiler, or a platform's own check
+        return False
+    return True
 
 
 def physical_memory_bytes() -> int:

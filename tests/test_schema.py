@@ -308,3 +308,16 @@ def test_the_first_refused_solver_value_names_the_field(overrides, key):
 @pytest.mark.parametrize("key, value", non_finite_cases(RB_FLOATS))
 def test_a_non_finite_solver_value_is_refused_naming_the_field(key, value):
     assert_refused(rb_validate, configure(rb_config, {key: value}), key)
+
+
+def test_a_compiled_update_without_a_cpp_compiler_is_refused_before_any_work(monkeypatch):
+    from torch._inductor import cpp_builder, exc
+
+    def no_compiler() -> str:
+        raise exc.InvalidCxxCompiler
+
+    cfg = configure(train_config, {"agent.compile": True})
+    validate(cfg)  # this machine has one
+    monkeypatch.setattr(cpp_builder, "get_cpp_compiler", no_compiler)
+    assert_refused(validate, cfg, "agent.compile")
+    validate(configure(train_config, {"agent.compile": False}))

@@ -13,3 +13,4 @@ alpha_init: 0.005
 target_entropy: -2.0
 updates_per_frame: 0.0625
 priority_alpha: 0.6  # prioritized replay, priority_beta 0.4 (docs/choices.md)
+compile: true  # torch.compile'd loss and backward: needs a C++ compiler (docs/choices.md)

@@ -128,10 +128,11 @@ class SACConfig:
     # path, and seed 0 of the default config with it had not met the bar by 600k frames where
     # plain Adam meets it at 440k (docs/benchmarks.md).
     fused_adam: bool = False
-    # torch.compile the loss and its backward: 1.7x the eager update on this 2-core CPU, 6-13 s
-    # to compile. Off by default: a compiled training takes another path (other rounding, and
-    # another with each train.threads); with prioritized replay it met the bar on all five
-    # seeds, as the eager default does, but with more updates at the median (docs/benchmarks.md).
+    # torch.compile the loss and its backward: 1.3-1.7x the eager update on a 2-core CPU, 6-13 s
+    # to compile. A compiled training takes another path than the eager one (other rounding,
+    # and another with each train.threads). conf/agent/sac.yaml turns it on: with prioritized
+    # replay and an evaluation every batch it met the bar on all five seeds with fewer updates
+    # at the median than the eager update (docs/benchmarks.md); agent=sac_paper stays eager.
     compile: bool = False
 
     def check(self, prefix: str = "agent") -> None:

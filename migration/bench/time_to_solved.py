@@ -45,6 +45,7 @@ TINY_TRAINING = [
     "agent.hidden_sizes=[16,16]",
     "agent.batch_size=64",
     "agent.updates_per_frame=0.05",
+    "agent.compile=false",  # seconds of compiling for a few updates
 ]
 QUICK_OVERRIDES = [*TINY_TRAINING, "train.total_frames=2048", "eval.figures=false"]
 

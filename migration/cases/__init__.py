@@ -28,7 +28,8 @@ class Case:
             :class:`migration.checks.ConfigError`) and ``build() -> Flow``.
         defaults: what choosing this flow sets besides ``flow``, by top-level group: ``env``
             (the task: start, goal, propulsion bound, time step, ...), and where the flow needs
-            it ``eval`` (how many releases) and ``solved`` (the bar).
+            it ``eval`` (how many releases), ``solved`` (the bar) and ``train`` (how often to
+            evaluate).
         figures: ``figures(out, evaluation, episodes) -> list[Path]`` draws the paper's
             figures of an evaluation (:class:`migration.evaluate.Evaluation`) into ``out``;
             ``episodes`` are the training episodes (``run_folder.read_episodes``) or None.
