@@ -34,6 +34,7 @@ eval:
 train:
   total_frames: 2000000
   stop_when_solved: false
+  eval_every_frames: 10000  # for best.pt: the double gyre's every batch would cost 13 % more
 
 solved:
   min_success_rate: 0.9

@@ -20,6 +20,7 @@ hydra:
 train:
   total_frames: 600000
   stop_when_solved: false
+  eval_every_frames: 10000  # for best.pt: the double gyre's every batch would cost 13 % more
 
 solved:
   max_energy_ratio: 0.2
