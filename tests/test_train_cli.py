@@ -80,6 +80,30 @@ def test_the_phases_of_each_evaluation_row_add_up_to_the_loops_wall_clock(tiny_r
     assert [r["wall_time"] for r in rows] == sorted(r["wall_time"] for r in rows)
 
 
+def test_evaluating_after_every_batch_leaves_the_training_as_it_is(tiny_run, tmp_path):
+    """An evaluation draws none of the training's random numbers: a run evaluated after every
+    batch (256 frames) has, at every 1024 frames, the evaluations of the tiny run evaluated every
+    1024 frames, and ends with the same networks."""
+    run_dir = tmp_path / "dense"
+    result = run_module(
+        "migration.train", *TINY_TRAIN, "train.eval_every_frames=256", f"hydra.run.dir={run_dir}"
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    outcome = ("frames", "updates", "return", "success_rate", "energy_ratio", "angle_correlation")
+
+    def evaluations(run):  # as written: "nan" (an episode without angle spread) equals "nan"
+        with open(run / "evaluations.csv", newline="") as file:
+            return {row["frames"]: [row[key] for key in outcome] for row in csv.DictReader(file)}
+
+    dense, sparse = evaluations(run_dir), evaluations(tiny_run)
+    assert len(dense) == 12 and len(sparse) == 3 and set(sparse) <= set(dense)
+    assert all(dense[frames] == sparse[frames] for frames in sparse)
+    ours, theirs = (load_checkpoint(run / "checkpoints" / "last.pt") for run in (run_dir, tiny_run))
+    for key in ("actor", "loss"):
+        assert ours[key].keys() == theirs[key].keys()
+        assert all(torch.equal(ours[key][k], theirs[key][k]) for k in ours[key]), key
+
+
 def test_tensorboard_has_the_promised_scalars(tiny_run):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
