@@ -121,7 +121,8 @@ class TrainLoopConfig:
     total_frames: int = 600_000  # environment frames (agent steps, summed over agents)
     steps_per_batch: int = 10  # batched env steps per collector batch (frames = this x agents)
     init_random_frames: int = 10_000  # uniformly random actions before learning starts
-    eval_every_frames: int = 10_000  # deterministic evaluation from env.start, and best.pt
+    # deterministic evaluation from env.start, and best.pt (the double gyre sets 1280: every batch)
+    eval_every_frames: int = 10_000
     checkpoint_every_frames: int = 20_000  # last.pt
     # stop at the first evaluation that meets `solved` and evaluate that policy (solved.pt);
     # otherwise train to total_frames and evaluate best.pt, the best evaluation return
