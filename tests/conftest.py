@@ -1,3 +1,4 @@
+import csv
 import os
 import subprocess
 import sys
@@ -24,6 +25,13 @@ def run_module(module: str, *args: str, timeout: float = 600) -> subprocess.Comp
         timeout=timeout,
         env=env,
     )
+
+
+def evaluation_columns(run_dir: Path, *keys: str) -> list[dict[str, str]]:
+    """The ``keys`` of each row of a run's ``evaluations.csv``, as written (so "nan" equals
+    "nan", where an episode has no spread of angles)."""
+    with open(run_dir / "evaluations.csv", newline="") as file:
+        return [{key: row[key] for key in keys} for row in csv.DictReader(file)]
 
 
 @pytest.fixture(scope="session")

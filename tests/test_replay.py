@@ -1,8 +1,6 @@
 """Prioritized replay: draws in proportion to the priorities, weights, checkpoints, resume
 (the ranges of its two exponents: tests/test_schema.py)."""
 
-import csv
-
 import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDict
@@ -10,7 +8,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from migration.agents.replay import BLOCK, PrioritizedSampler, update_priorities
 from migration.checkpoint import load_buffer, save_buffer
-from tests.conftest import TINY_TRAINING, run_module
+from tests.conftest import TINY_TRAINING, evaluation_columns, run_module
 
 ALPHA, BETA = 0.5, 0.4
 
@@ -74,8 +72,7 @@ def test_the_priorities_round_trip_through_a_checkpoint_buffer(tmp_path):
 
 
 def evaluations(run_dir) -> list[dict]:
-    with open(run_dir / "evaluations.csv", newline="") as file:
-        return [{k: r[k] for k in ("frames", "updates", "return")} for r in csv.DictReader(file)]
+    return evaluation_columns(run_dir, "frames", "updates", "return")
 
 
 def test_a_prioritized_run_resumed_from_its_checkpoint_equals_the_whole_run(tiny_run, tmp_path):

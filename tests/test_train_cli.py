@@ -14,7 +14,7 @@ import torch
 
 from migration.checkpoint import load_checkpoint, verify_file
 from migration.run_folder import PHASES, read_evaluations
-from tests.conftest import ROOT, TINY_TRAIN, run_module
+from tests.conftest import ROOT, TINY_TRAIN, evaluation_columns, run_module
 
 METRIC_KEYS = {
     "flow",
@@ -91,9 +91,8 @@ def test_evaluating_after_every_batch_leaves_the_training_as_it_is(tiny_run, tmp
     assert result.returncode == 0, result.stderr[-3000:]
     outcome = ("frames", "updates", "return", "success_rate", "energy_ratio", "angle_correlation")
 
-    def evaluations(run):  # as written: "nan" (an episode without angle spread) equals "nan"
-        with open(run / "evaluations.csv", newline="") as file:
-            return {row["frames"]: [row[key] for key in outcome] for row in csv.DictReader(file)}
+    def evaluations(run):
+        return {row["frames"]: row for row in evaluation_columns(run, *outcome)}
 
     dense, sparse = evaluations(run_dir), evaluations(tiny_run)
     assert len(dense) == 12 and len(sparse) == 3 and set(sparse) <= set(dense)

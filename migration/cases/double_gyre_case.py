@@ -42,7 +42,7 @@ CASE = Case(
             "dt": 0.1,
             "t_max": 20.0,
         },
-        # an evaluation (one episode, about 0.13 s) after every collector batch of the default
+        # an evaluation (one episode, 0.13-0.2 s) after every collector batch of the default
         # 128 agents x 10 steps: the first policy to meet the bar is not missed (docs/choices.md)
         "train": {"eval_every_frames": 1280},
     },
