@@ -24,7 +24,7 @@ from tqdm import tqdm  # noqa: E402
 
 from migration import build, plots  # noqa: E402
 from migration.atomic import write_atomic  # noqa: E402
-from migration.evaluate import Evaluation, evaluate_policy  # noqa: E402
+from migration.evaluate import Evaluation, evaluate_actor  # noqa: E402
 from migration.run_folder import CHECKPOINTS, RunFolder, RunFolderBusy  # noqa: E402
 
 DPI = 80  # 960 x 340 pixels a frame
@@ -126,7 +126,7 @@ def animate_run(
     if episode is not None and not 0 <= episode < count:
         raise ValueError(f"--episode={episode} is not allowed: 0..{count - 1} (eval.episodes)")
     env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
-    evaluation = evaluate_policy(env, run.load_policy(cfg, env, checkpoint))
+    evaluation = evaluate_actor(env, run.load_policy(cfg, env, checkpoint))
     episode = evaluation.best if episode is None else episode
     fig, anim = make_animation(
         evaluation, episode, cfg.env.dt, max_frames, cfg.flow.has_temperature

@@ -40,15 +40,17 @@ def make_env(cfg: schema.TrainConfig, flow: Flow) -> MigrationEnv:
     )
 
 
-def make_eval_env(cfg: schema.TrainConfig, flow: Flow) -> MigrationEnv:
+def make_eval_env(cfg: schema.TrainConfig, flow: Flow, copies: int = 1) -> MigrationEnv:
     """One agent per evaluation episode, all released at the task's start, each at its own
     release time of the flow (:func:`evaluation_release_times`); a task with random origins
     and destinations (``env.start_box``, ``env.goal_box``) releases each at its own pair of
-    :func:`evaluation_pairs` with the seed ``eval.pairs_seed + 1``."""
+    :func:`evaluation_pairs` with the seed ``eval.pairs_seed + 1``. With ``copies`` > 1 the
+    E episodes are repeated that many times, agent ``c*E + e`` as agent ``e`` (one evaluation
+    per policy snapshot: :func:`migration.evaluate.evaluate_snapshots`)."""
     count = cfg.eval.episodes
     has_boxes = cfg.env.start_box is not None or cfg.env.goal_box is not None
     pairs = evaluation_pairs(cfg, flow, count, cfg.eval.pairs_seed + 1) if has_boxes else None
-    return _evaluation_env(cfg, flow, count, pairs)
+    return _evaluation_env(cfg, flow, count, pairs, copies)
 
 
 def make_pairs_eval_env(cfg: schema.TrainConfig, flow: Flow) -> MigrationEnv:
@@ -64,15 +66,18 @@ def _evaluation_env(
     flow: Flow,
     count: int,
     pairs: tuple[torch.Tensor, torch.Tensor] | None,
+    copies: int = 1,
 ) -> MigrationEnv:
     task = task_params(cfg.env, random_start_fraction=0.0, release_time_span=0.0)
+    if pairs is not None:  # starts and goals [count, 2] each
+        pairs = (pairs[0].repeat(copies, 1), pairs[1].repeat(copies, 1))
     return MigrationEnv(
         flow,
         task,
-        num_agents=count,
+        num_agents=count * copies,
         device=cfg.device,
         seed=cfg.seed,
-        release_offsets=evaluation_release_times(cfg, flow, count),
+        release_offsets=evaluation_release_times(cfg, flow, count).repeat(copies),
         release_pairs=pairs,
     )
 

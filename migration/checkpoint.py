@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -25,6 +26,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import SACLoss, SoftUpdate
 
+from migration.agents.sac import policy_network
 from migration.atomic import write_atomic
 from migration.envs import MigrationEnv
 
@@ -289,6 +291,13 @@ class TrainingState:
         run.discard_beyond_checkpoint(self.progress.frames, buffer_dir)
         return saved["rng"]["torch"]
 
-    def save_policy(self, path: Path, metrics: dict[str, Any]) -> None:
-        """``best.pt`` or ``solved.pt``: the actor and the evaluation that chose it."""
-        save_checkpoint(path, {"actor": self.actor.state_dict(), "metrics": metrics})
+    def save_policy(
+        self, path: Path, metrics: dict[str, Any], snapshot: TensorDictBase | None = None
+    ) -> None:
+        """``best.pt`` or ``solved.pt``: the actor, or the actor with the parameters of
+        ``snapshot`` (:func:`migration.agents.sac.policy_snapshot`), and the evaluation that
+        chose it."""
+        swap = nullcontext() if snapshot is None else snapshot.to_module(policy_network(self.actor))
+        with swap:
+            actor = self.actor.state_dict()
+        save_checkpoint(path, {"actor": actor, "metrics": metrics})

@@ -36,6 +36,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from migration import build, plots, schema
 from migration.agents.naive import naive_trajectory, trajectory_energies
+from migration.agents.sac import SnapshotPolicy, policy_snapshot
 from migration.atomic import write_json_atomic, write_text_atomic
 from migration.cases import cases
 from migration.checks import ConfigError, require
@@ -102,8 +103,14 @@ def rollout_smart(env: MigrationEnv, actor) -> list[Trajectory]:
     """
     max_steps = math.ceil(env.task.t_max / env.task.dt - 1e-6)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
+        # until every agent is done once (an agent's steps after its first done are not read)
+        alone = env.num_agents == 1
         data = env.rollout(
-            max_steps, actor, break_when_any_done=env.num_agents == 1, auto_cast_to_device=True
+            max_steps,
+            actor,
+            break_when_any_done=alone,
+            break_when_all_done=not alone,
+            auto_cast_to_device=True,
         )
     episodes = []
     for i in range(env.num_agents):  # a handful of evaluation episodes, for bookkeeping only
@@ -160,7 +167,32 @@ def evaluate_policy(env: MigrationEnv, actor) -> Evaluation:
     time, so an episode that does not arrive has no energy ratio (all energy figures are None
     when none arrives).
     """
-    smart = rollout_smart(env, actor)
+    return evaluation_of(env, rollout_smart(env, actor))
+
+
+def evaluate_actor(env: MigrationEnv, actor) -> Evaluation:
+    """:func:`evaluate_policy` of a trained actor (:func:`migration.agents.sac.make_actor`),
+    through :class:`SnapshotPolicy` as every evaluation of one is: the evaluation of a snapshot
+    during training and that of the same policy saved and loaded agree to the bit."""
+    return evaluate_snapshots(env, actor, [policy_snapshot(actor)])[0]
+
+
+def evaluate_snapshots(env: MigrationEnv, actor, snapshots: list) -> list[Evaluation]:
+    """:func:`evaluate_policy` of each of S parameter snapshots of ``actor``
+    (:func:`migration.agents.sac.policy_snapshot`), all in one rollout.
+
+    ``env`` holds S times the E episodes of one evaluation (``make_eval_env(..., copies=S)``),
+    snapshot s acting for agents ``s*E .. (s+1)*E - 1``; each evaluation is, to the bit, the one
+    the snapshot gets alone (S = 1) on E agents (tests/test_snapshots.py).
+    """
+    smart = rollout_smart(env, SnapshotPolicy(actor, snapshots))
+    e = len(smart) // len(snapshots)  # episodes per evaluation
+    return [evaluation_of(env, smart[s * e : (s + 1) * e]) for s in range(len(snapshots))]
+
+
+def evaluation_of(env: MigrationEnv, smart: list[Trajectory]) -> Evaluation:
+    """The :class:`Evaluation` of the smart episodes ``smart`` (from :func:`rollout_smart` in
+    ``env``): their naive twins and the metrics over them."""
     if not all(ep["action_finite"] for ep in smart):
         raise FloatingPointError("the policy produced NaN or infinite actions; no metrics written")
     naive = [
@@ -249,7 +281,7 @@ def evaluate_pairs(env: MigrationEnv, actor) -> Evaluation:
     (:func:`migration.build.make_pairs_eval_env`), with the metrics of the pairs added:
     ``pairs``, the share where the smart agent spent less than the naive one, the spread of the
     arrival times and energy ratios."""
-    evaluation = evaluate_policy(env, actor)
+    evaluation = evaluate_actor(env, actor)
     arrived = [i for i, ep in enumerate(evaluation.smart) if ep["arrived"]]
     times = [float(evaluation.smart[i]["time"][-1]) for i in arrived]
     ratios = [energy_ratio(evaluation, i) for i in arrived]
@@ -390,7 +422,7 @@ def evaluate_run(
             evaluation = evaluate_pairs(env, run.load_policy(cfg, env, checkpoint))
         else:
             env = build.make_eval_env(cfg, flow)
-            evaluation = evaluate_policy(env, run.load_policy(cfg, env, checkpoint))
+            evaluation = evaluate_actor(env, run.load_policy(cfg, env, checkpoint))
         extra = {"evaluated_in": changes, "trained_flow": asdict(trained.flow)} if changes else {}
         return write_evaluation(run, cfg, evaluation, out, checkpoint, extra)
 

@@ -123,6 +123,10 @@ class TrainLoopConfig:
     init_random_frames: int = 10_000  # uniformly random actions before learning starts
     # deterministic evaluation from env.start, and best.pt (the double gyre sets 1280: every batch)
     eval_every_frames: int = 10_000
+    # > 0: each evaluation also evaluates the policy as it was after every this many of the
+    # last batch's updates, all in one batched rollout (evaluations.csv gets a row for each);
+    # training is left as it is (docs/choices.md). 0: the policy at the evaluation alone
+    eval_snapshot_every: int = 0
     checkpoint_every_frames: int = 20_000  # last.pt
     # stop at the first evaluation that meets `solved` and evaluate that policy (solved.pt);
     # otherwise train to total_frames and evaluate best.pt, the best evaluation return
@@ -138,6 +142,12 @@ class TrainLoopConfig:
             f"{prefix}.init_random_frames",
             self.init_random_frames,
             ">= 0",
+        )
+        require(
+            self.eval_snapshot_every >= 0,
+            f"{prefix}.eval_snapshot_every",
+            self.eval_snapshot_every,
+            ">= 0 (0: no snapshots)",
         )
         require(
             self.checkpoint_every_frames >= 1,

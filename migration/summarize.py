@@ -293,7 +293,7 @@ def trajectory_panels(jobs: list[Job], rows: list[dict[str, Any]], keys: list[st
     median energy ratio (the first that finished, if none arrived), re-evaluated from its
     checkpoint; ``(title, flow, trajectory, start, goal)``."""
     from migration import build
-    from migration.evaluate import evaluate_policy
+    from migration.evaluate import evaluate_actor
 
     chosen = []
     for group in group_rows(rows, keys):
@@ -311,7 +311,7 @@ def trajectory_panels(jobs: list[Job], rows: list[dict[str, Any]], keys: list[st
         run = RunFolder(job.folder)
         cfg = run.load_config()
         env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
-        evaluation = evaluate_policy(env, run.load_policy(cfg, env, job.metrics["checkpoint"]))
+        evaluation = evaluate_actor(env, run.load_policy(cfg, env, job.metrics["checkpoint"]))
         smart = evaluation.smart[evaluation.best]
         title = f"{title} (seed {cfg.seed})"
         panels.append((title, evaluation.flow, smart, evaluation.start, evaluation.goal))

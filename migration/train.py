@@ -12,6 +12,7 @@ SIGINT or SIGTERM finishes the current batch of updates, writes a checkpoint and
 
 from __future__ import annotations
 
+import functools
 import signal
 import sys
 import time
@@ -34,12 +35,13 @@ from migration.agents.sac import (
     make_loss,
     make_optimizers,
     make_update,
+    policy_snapshot,
     set_learning_rate,
 )
 from migration.atomic import write_json_atomic
 from migration.checkpoint import CheckpointError, TrainingState
 from migration.checks import ConfigError, require
-from migration.evaluate import evaluate_policy, evaluate_run, is_solved
+from migration.evaluate import evaluate_run, evaluate_snapshots, is_solved
 from migration.run_folder import (
     BEST,
     PHASES,
@@ -82,7 +84,8 @@ def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[
     state = make_training_state(cfg, flow)
     rng = state.restore(run) if resume else None
     logs = Logs(run, state.progress.frames if resume else None)
-    eval_env = build.make_eval_env(cfg, flow)
+    # the evaluation's env for S policy snapshots (S = 1: the policy now alone), made once per S
+    eval_env = functools.cache(functools.partial(build.make_eval_env, cfg, flow))
     multistep = build.make_multistep(cfg.agent)
     collector = build.make_collector(cfg, state.env, state.actor, state.progress.frames)
     if rng is not None:  # after the collector, whose construction draws random numbers
@@ -94,11 +97,15 @@ def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[
         for batch in collector if progress.frames < cfg.train.total_frames else []:
             clock.lap("collect")
             store_batch(state, batch, multistep, logs)
-            update(state, cfg, logs, clock)
             last = progress.frames >= cfg.train.total_frames
+            evaluating = progress.frames - progress.last_eval >= cfg.train.eval_every_frames or last
+            snapshot_every = cfg.train.eval_snapshot_every if evaluating else 0
+            snapshots = update(state, cfg, logs, clock, snapshot_every)
             solved = False
-            if progress.frames - progress.last_eval >= cfg.train.eval_every_frames or last:
-                solved = evaluate_and_keep_best(state, cfg, eval_env, run, logs, clock, bar)
+            if evaluating:
+                solved = evaluate_and_keep_best(
+                    state, cfg, eval_env, run, logs, clock, bar, snapshots
+                )
             bar.update(batch.numel())
             stop = solved and cfg.train.stop_when_solved
             due = progress.frames - progress.last_checkpoint >= cfg.train.checkpoint_every_frames
@@ -153,23 +160,36 @@ def store_batch(state: TrainingState, batch: TensorDictBase, multistep, logs: Lo
         logs.scalar("episode/E_propel", energy, frame)
 
 
-def update(state: TrainingState, cfg: schema.TrainConfig, logs: Logs, clock: PhaseClock) -> None:
-    """The gradient steps this batch owes (``agent.updates_per_frame`` per frame collected)."""
+def update(
+    state: TrainingState,
+    cfg: schema.TrainConfig,
+    logs: Logs,
+    clock: PhaseClock,
+    snapshot_every: int = 0,
+) -> list[tuple[int, TensorDictBase]]:
+    """The gradient steps this batch owes (``agent.updates_per_frame`` per frame collected).
+
+    Returns ``(updates, policy snapshot)`` after every ``snapshot_every`` of them (none after
+    the last: that is the policy now), for the evaluation that follows.
+    """
     progress = state.progress
+    snapshots = []
     if progress.frames < cfg.train.init_random_frames:
-        return
+        return snapshots
     progress.updates_owed += (
         cfg.env.num_agents * cfg.train.steps_per_batch * cfg.agent.updates_per_frame
     )
     lr = learning_rate(cfg.agent.lr, cfg.agent.lr_final, progress.frames / cfg.train.total_frames)
     set_learning_rate(state.optimizers, lr)  # from progress alone, so resuming keeps it
     steps = int(progress.updates_owed)
-    for _ in range(steps):
+    for step in range(1, steps + 1):
         batch = state.buffer.sample()
         losses = state.update(batch)  # writes each transition's TD error into the batch
         update_priorities(state.buffer, batch)
         state.target_updater.step()
         progress.updates += 1
+        if snapshot_every and step % snapshot_every == 0 and step < steps:
+            snapshots.append((progress.updates, policy_snapshot(state.actor)))
     progress.updates_owed -= steps
     clock.lap("update")
     if steps:
@@ -183,38 +203,55 @@ def update(state: TrainingState, cfg: schema.TrainConfig, logs: Logs, clock: Pha
             logs.scalar(f"train/{key}", value, progress.frames)
         logs.scalar("train/lr", lr, progress.frames)
         clock.lap("log")
+    return snapshots
 
 
 def evaluate_and_keep_best(
-    state: TrainingState, cfg, eval_env, run: RunFolder, logs: Logs, clock: PhaseClock, bar
+    state: TrainingState,
+    cfg,
+    eval_env,
+    run: RunFolder,
+    logs: Logs,
+    clock: PhaseClock,
+    bar,
+    snapshots: list[tuple[int, TensorDictBase]] = (),
 ) -> bool:
-    """Evaluate the deterministic policy; keep it as best.pt (best return) and solved.pt (first
-    to meet the bar); log the row. Returns whether it met the bar."""
+    """Evaluate the deterministic policy, and the policy ``snapshots`` of the last batch before
+    it, in update order; keep the best return as best.pt and the first to meet the bar as
+    solved.pt; log a row for each. Returns whether any met the bar."""
     progress = state.progress
     progress.last_eval = progress.frames
-    evaluation = evaluate_policy(eval_env, state.actor)
-    metrics = evaluation.metrics
-    solved = is_solved(metrics, cfg.solved)
-    metrics.update(frames=progress.frames, updates=progress.updates, solved=solved)
+    policies = [*snapshots, (progress.updates, policy_snapshot(state.actor))]
+    evaluations = evaluate_snapshots(
+        eval_env(len(policies)), state.actor, [snapshot for _, snapshot in policies]
+    )
     clock.lap("eval")
-    if metrics["return"] > progress.best_return:
-        progress.best_return = metrics["return"]
-        state.save_policy(run.checkpoint(BEST), metrics)
-    if solved and progress.first_solved is None:
-        progress.first_solved = progress.frames
-        state.save_policy(run.checkpoint(SOLVED), metrics)
+    any_solved = False
+    for (updates, snapshot), evaluation in zip(policies, evaluations, strict=True):
+        metrics = evaluation.metrics
+        solved = is_solved(metrics, cfg.solved)
+        any_solved |= solved
+        metrics.update(frames=progress.frames, updates=updates, solved=solved)
+        if metrics["return"] > progress.best_return:
+            progress.best_return = metrics["return"]
+            state.save_policy(run.checkpoint(BEST), metrics, snapshot)
+        if solved and progress.first_solved is None:
+            progress.first_solved = progress.frames
+            state.save_policy(run.checkpoint(SOLVED), metrics, snapshot)
     clock.lap("checkpoint")
-    # the loop's seconds up to here, all of them in the phases' columns
-    metrics.update(wall_time=clock.elapsed(), unix_time=time.time())
-    metrics.update({f"{phase}_s": clock.seconds[phase] for phase in PHASES})
-    logs.evaluations.add(metrics)
+    for evaluation in evaluations:
+        # the loop's seconds up to here, all of them in the phases' columns
+        evaluation.metrics.update(wall_time=clock.elapsed(), unix_time=time.time())
+        evaluation.metrics.update({f"{phase}_s": clock.seconds[phase] for phase in PHASES})
+        logs.evaluations.add(evaluation.metrics)
+    metrics = evaluations[-1].metrics  # the policy now
     for key in ("return", "success_rate", "energy_ratio", "angle_correlation"):
         if metrics[key] is not None:
             logs.scalar(f"eval/{key}", metrics[key], progress.frames)
     best = f"{progress.best_return:.2f}"
-    bar.set_postfix(eval_return=f"{metrics['return']:.2f}", best=best, solved=solved)
+    bar.set_postfix(eval_return=f"{metrics['return']:.2f}", best=best, solved=any_solved)
     clock.lap("log")
-    return solved
+    return any_solved
 
 
 def checkpoint(state: TrainingState, cfg, run: RunFolder, logs: Logs, clock: PhaseClock) -> None:

@@ -103,6 +103,45 @@ def test_evaluating_after_every_batch_leaves_the_training_as_it_is(tiny_run, tmp
         assert all(torch.equal(ours[key][k], theirs[key][k]) for k in ours[key]), key
 
 
+def test_snapshots_of_the_last_batch_are_evaluated_beside_the_policy_and_change_nothing_else(
+    tiny_run, tmp_path
+):
+    """With ``train.eval_snapshot_every=4`` each evaluation has a row for the policy after every
+    4 of the last batch's 12 or 13 updates, then the row of the policy now, which is the tiny
+    run's row to the digit; the networks end as the tiny run's; best.pt is the best row, and the
+    final evaluation of it gives that row's metrics again."""
+    run_dir = tmp_path / "snapshots"
+    result = run_module(
+        "migration.train", *TINY_TRAIN, "train.eval_snapshot_every=4", f"hydra.run.dir={run_dir}"
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    outcome = ("frames", "updates", "return", "success_rate", "energy_ratio", "angle_correlation")
+
+    def by_evaluation(run) -> dict[str, list[dict]]:
+        groups: dict[str, list[dict]] = {}
+        for row in evaluation_columns(run, *outcome):
+            groups.setdefault(row["frames"], []).append(row)
+        return groups
+
+    groups, theirs = by_evaluation(run_dir), by_evaluation(tiny_run)  # theirs: every 8 (default)
+    assert list(groups) == list(theirs) == ["1024", "2048", "3072"]
+    for frames, rows in groups.items():
+        assert rows[-1] == theirs[frames][-1]  # the policy now
+        *snapshots, now = [int(r["updates"]) for r in rows]
+        assert any(snapshots == list(range(now - steps + 4, now, 4)) for steps in (12, 13))
+        assert len({r["return"] for r in rows}) == len(rows)  # four policies
+    ours, tiny = (load_checkpoint(run / "checkpoints" / "last.pt") for run in (run_dir, tiny_run))
+    for key in ("actor", "loss"):
+        assert all(torch.equal(ours[key][k], tiny[key][k]) for k in ours[key]), key
+    rows = [row for group in groups.values() for row in group]
+    best = max(rows, key=lambda row: float(row["return"]))
+    saved = load_checkpoint(run_dir / "checkpoints" / "best.pt")["metrics"]
+    assert (str(saved["frames"]), str(saved["updates"])) == (best["frames"], best["updates"])
+    final = json.loads((run_dir / "eval" / "metrics.json").read_text())
+    assert final["checkpoint"] == "best.pt" and final["return"] == saved["return"]
+    assert best not in [group[-1] for group in groups.values()]  # a snapshot, not a policy now
+
+
 def test_tensorboard_has_the_promised_scalars(tiny_run):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

@@ -35,6 +35,7 @@ train:
   total_frames: 2000000
   stop_when_solved: false
   eval_every_frames: 10000  # for best.pt: the double gyre's every batch would cost 13 % more
+  eval_snapshot_every: 0  # best.pt among the evaluations' policies alone, as in the paper
 
 solved:
   min_success_rate: 0.9

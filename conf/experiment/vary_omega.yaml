@@ -21,6 +21,7 @@ train:
   total_frames: 600000
   stop_when_solved: false
   eval_every_frames: 10000  # for best.pt: the double gyre's every batch would cost 13 % more
+  eval_snapshot_every: 0  # best.pt among the evaluations' policies alone, as in the paper
 
 solved:
   max_energy_ratio: 0.2

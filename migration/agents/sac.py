@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torch._inductor import config as inductor_config
@@ -216,6 +216,54 @@ def make_actor(
         default_interaction_type=ExplorationType.RANDOM,
         return_log_prob=False,
     )
+
+
+def policy_network(actor) -> nn.Sequential:
+    """The network of a :func:`make_actor` policy: ``observation -> (loc, scale)``."""
+    return actor.module[0].module
+
+
+def policy_snapshot(actor) -> TensorDictBase:
+    """A copy of the policy network's parameters as they are now (for :class:`SnapshotPolicy`;
+    ``snapshot.to_module(policy_network(actor))`` puts them back for a while)."""
+    return TensorDict.from_module(policy_network(actor)).data.clone()
+
+
+class SnapshotPolicy(nn.Module):
+    """The deterministic policies of S parameter snapshots of one actor, as one batched op.
+
+    Called on the tensordict of an environment of S x E agents, snapshot s acts for agents
+    ``s*E .. (s+1)*E - 1``: each Linear layer of the policy network is one ``baddbmm`` over the
+    stacked weights ``[S, out, in]``, every other layer (the activations, the split into loc
+    and scale) runs as it is, and the actor's own distribution module turns loc and scale into
+    the action. A snapshot's actions do not depend on S, to the bit, where they may differ
+    from the actor's own ``nn.Linear`` in the last bit (tests/test_snapshots.py): so every
+    evaluation of a trained actor runs through this module, S = 1 alone included
+    (:func:`migration.evaluate.evaluate_actor`).
+    """
+
+    def __init__(self, actor, snapshots: list[TensorDictBase]):
+        super().__init__()
+        self.network = policy_network(actor)
+        self.distribution = actor.module[1]
+        self.stacked = torch.stack(snapshots)  # [S] of the network's parameters
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        snapshots = self.stacked.shape[0]
+        x = tensordict["observation"].unflatten(0, (snapshots, -1))  # [S, E, D]
+        loc, scale = self._batched(self.network, self.stacked, x)  # [S, E, A] each
+        tensordict.set("loc", loc.flatten(0, 1))
+        tensordict.set("scale", scale.flatten(0, 1))
+        return self.distribution(tensordict)
+
+    def _batched(self, module: nn.Module, params: TensorDictBase | None, x):
+        if isinstance(module, nn.Sequential):
+            for name, layer in module.named_children():
+                x = self._batched(layer, params.get(name, None), x)
+            return x
+        if isinstance(module, nn.Linear):  # x [S, E, in] @ weight [S, out, in]^T + bias [S, out]
+            return torch.baddbmm(params["bias"][:, None, :], x, params["weight"].transpose(1, 2))
+        return module(x)  # acts on the last dimension alone, whatever the leading ones
 
 
 def make_qvalue(
