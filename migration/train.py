@@ -1,9 +1,10 @@
 """Train a SAC agent to migrate through a flow: ``python -m migration.train [overrides]``.
 
 The loop reads top to bottom: collect a batch from N agents, store it, take gradient steps,
-and every so often evaluate the deterministic policy from the task's start (the best evaluation
-return is kept as ``checkpoints/best.pt``, the paper's "best model"; the first evaluation that
-meets the ``solved`` bar as ``checkpoints/solved.pt``) and write a checkpoint. At the end the
+and every so often evaluate the deterministic policy from the task's start, with its snapshots
+along the batch before (``train.eval_snapshot_every``; the best evaluation return is kept as
+``checkpoints/best.pt``, the paper's "best model"; the first evaluation that meets the
+``solved`` bar as ``checkpoints/solved.pt``) and write a checkpoint. At the end the
 policy training ended on is evaluated against the naive agent into ``eval/``.
 
 SIGINT or SIGTERM finishes the current batch of updates, writes a checkpoint and exits;
@@ -214,7 +215,7 @@ def evaluate_and_keep_best(
     logs: Logs,
     clock: PhaseClock,
     bar,
-    snapshots: list[tuple[int, TensorDictBase]] = (),
+    snapshots: list[tuple[int, TensorDictBase]],
 ) -> bool:
     """Evaluate the deterministic policy, and the policy ``snapshots`` of the last batch before
     it, in update order; keep the best return as best.pt and the first to meet the bar as
