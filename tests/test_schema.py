@@ -158,6 +158,7 @@ TRAIN_BOUNDARIES = [
     ),
     Boundary("train.checkpoint_every_frames", 1, 0),
     Boundary("train.init_random_frames", 0, -1),
+    Boundary("train.eval_snapshot_every", 0, -1),
     Boundary("train.threads", 1, 0),
     Boundary("train.threads", 1024, 1025),
     Boundary("eval.episodes", 1, 0),
