@@ -15,7 +15,6 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Callable
-from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -291,13 +290,9 @@ class TrainingState:
         run.discard_beyond_checkpoint(self.progress.frames, buffer_dir)
         return saved["rng"]["torch"]
 
-    def save_policy(
-        self, path: Path, metrics: dict[str, Any], snapshot: TensorDictBase | None = None
-    ) -> None:
-        """``best.pt`` or ``solved.pt``: the actor, or the actor with the parameters of
-        ``snapshot`` (:func:`migration.agents.sac.policy_snapshot`), and the evaluation that
-        chose it."""
-        swap = nullcontext() if snapshot is None else snapshot.to_module(policy_network(self.actor))
-        with swap:
+    def save_policy(self, path: Path, metrics: dict[str, Any], snapshot: TensorDictBase) -> None:
+        """``best.pt`` or ``solved.pt``: the actor with the parameters of ``snapshot``
+        (:func:`migration.agents.sac.policy_snapshot`), and the evaluation that chose it."""
+        with snapshot.to_module(policy_network(self.actor)):
             actor = self.actor.state_dict()
         save_checkpoint(path, {"actor": actor, "metrics": metrics})

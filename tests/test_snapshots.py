@@ -89,7 +89,7 @@ def test_a_snapshot_saved_as_the_policy_holds_its_parameters_not_the_actors(tmp_
     now = actor.state_dict()
     state = SimpleNamespace(actor=actor)
     TrainingState.save_policy(state, tmp_path / "snapshot.pt", {"return": 1.0}, snapshot)
-    TrainingState.save_policy(state, tmp_path / "now.pt", {"return": 2.0})
+    TrainingState.save_policy(state, tmp_path / "now.pt", {"return": 2.0}, policy_snapshot(actor))
     saved, saved_now = (load_checkpoint(tmp_path / f"{n}.pt")["actor"] for n in ("snapshot", "now"))
     fresh = make_actor(7, Bounded(-1.0, 1.0, shape=(2,)), [16, 16])
     fresh.load_state_dict(saved)
