@@ -24,7 +24,7 @@ from tqdm import tqdm
 from migration import build
 from migration.atomic import save_torch_atomic, write_text_atomic
 from migration.envs import MigrationEnv
-from migration.evaluate import evaluate_policy, rollout_smart, write_evaluation
+from migration.evaluate import evaluate_actor, evaluate_policy, write_evaluation
 from migration.run_folder import BEST, RunFolder
 from migration.schedule_search import OpenLoopPolicy, SearchSettings, cross_entropy_search
 
@@ -42,7 +42,7 @@ def open_loop_reference(
     initial = None
     if not from_scratch:
         actor = run.load_policy(cfg, eval_env, BEST)
-        policy_episode = rollout_smart(eval_env, actor)[0]
+        policy_episode = evaluate_actor(eval_env, actor).smart[0]  # as best.pt was evaluated
         initial = policy_episode["propel_velocity"] / task.propel_max  # [K', 2] in [-1, 1]
     search_env = MigrationEnv(flow, task, settings.population, device=cfg.device, seed=cfg.seed)
     bar = tqdm(total=settings.iterations, desc="open-loop search", disable=not progress)
