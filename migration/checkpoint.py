@@ -212,7 +212,7 @@ class Progress:
     updates: int = 0  # gradient updates taken
     updates_owed: float = 0.0  # fractional updates carried to the next batch
     best_return: float = -math.inf  # best evaluation return so far (best.pt)
-    first_solved: int | None = None  # frames at the first evaluation that met `solved` (solved.pt)
+    first_solved: int | None = None  # frames when the first policy to meet `solved` was taken
     last_eval: int = 0  # frames at the last evaluation
     last_checkpoint: int = 0  # frames at the last checkpoint
 

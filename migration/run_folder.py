@@ -344,14 +344,16 @@ EVALUATION_COLUMNS = (
 
 
 class EvaluationLog:
-    """``evaluations.csv``: one row per periodic evaluation, rewritten atomically."""
+    """``evaluations.csv``: one row per policy evaluated, rewritten atomically."""
 
     def __init__(self, path: Path):
         self.path = path
         self.rows: list[str] = []
 
-    def add(self, metrics: dict[str, Any]) -> None:
-        self.rows.append(",".join(_cell(metrics.get(k)) for k in EVALUATION_COLUMNS))
+    def add(self, *metrics: dict[str, Any]) -> None:
+        """Rows for the evaluations' ``metrics``, written with one rewrite of the file."""
+        for row in metrics:
+            self.rows.append(",".join(_cell(row.get(k)) for k in EVALUATION_COLUMNS))
         write_text_atomic(self.path, "\n".join([",".join(EVALUATION_COLUMNS), *self.rows]) + "\n")
 
     def load(self, up_to_frame: int) -> None:

@@ -2,8 +2,8 @@
 
 The loop reads top to bottom: collect a batch from N agents, store it, take gradient steps,
 and every so often evaluate the deterministic policy from the task's start, with its snapshots
-along the batch before (``train.eval_snapshot_every``; the best evaluation return is kept as
-``checkpoints/best.pt``, the paper's "best model"; the first evaluation that meets the
+taken since the evaluation before (``train.eval_snapshot_every``; the best evaluation return is
+kept as ``checkpoints/best.pt``, the paper's "best model"; the first evaluation that meets the
 ``solved`` bar as ``checkpoints/solved.pt``) and write a checkpoint. At the end the
 policy training ended on is evaluated against the naive agent into ``eval/``.
 
@@ -18,7 +18,7 @@ import signal
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import hydra
 import torch
@@ -94,23 +94,30 @@ def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[
     progress = state.progress
     bar = tqdm(total=cfg.train.total_frames, initial=progress.frames, unit="frame")
     clock = PhaseClock()
+    snapshots: list[Snapshot] = []  # of the policy since the last evaluation, in update order
     with Interrupt() as interrupt:
         for batch in collector if progress.frames < cfg.train.total_frames else []:
             clock.lap("collect")
             store_batch(state, batch, multistep, logs)
             last = progress.frames >= cfg.train.total_frames
-            evaluating = progress.frames - progress.last_eval >= cfg.train.eval_every_frames or last
-            snapshot_every = cfg.train.eval_snapshot_every if evaluating else 0
-            snapshots = update(state, cfg, logs, clock, snapshot_every)
-            solved = False
-            if evaluating:
-                solved = evaluate_and_keep_best(
-                    state, cfg, eval_env, run, logs, clock, bar, snapshots
-                )
+            snapshots += update(state, cfg, logs, clock)
+            if progress.frames - progress.last_eval >= cfg.train.eval_every_frames or last:
+                progress.last_eval = progress.frames
+                now = Snapshot(progress.frames, progress.updates, policy_snapshot(state.actor))
+                policies = [s for s in snapshots if s.updates < now.updates] + [now]
+                evaluate_and_keep_best(state, cfg, eval_env, run, logs, clock, bar, policies)
+                snapshots = []
+                stop = cfg.train.stop_when_solved and progress.first_solved is not None
+            else:
+                stop = False
             bar.update(batch.numel())
-            stop = solved and cfg.train.stop_when_solved
             due = progress.frames - progress.last_checkpoint >= cfg.train.checkpoint_every_frames
             if due or last or stop or interrupt.signum is not None:
+                if snapshots:  # none outlives a checkpoint: a resumed run evaluates the same
+                    evaluate_and_keep_best(
+                        state, cfg, eval_env, run, logs, clock, bar, snapshots, now=False
+                    )
+                    snapshots = []
                 checkpoint(state, cfg, run, logs, clock)
             if interrupt.signum is not None or stop:
                 break
@@ -161,19 +168,25 @@ def store_batch(state: TrainingState, batch: TensorDictBase, multistep, logs: Lo
         logs.scalar("episode/E_propel", energy, frame)
 
 
+class Snapshot(NamedTuple):
+    """The policy network's parameters (:func:`policy_snapshot`) after ``updates`` updates, with
+    ``frames`` collected."""
+
+    frames: int
+    updates: int
+    parameters: TensorDictBase
+
+
 def update(
-    state: TrainingState,
-    cfg: schema.TrainConfig,
-    logs: Logs,
-    clock: PhaseClock,
-    snapshot_every: int = 0,
-) -> list[tuple[int, TensorDictBase]]:
+    state: TrainingState, cfg: schema.TrainConfig, logs: Logs, clock: PhaseClock
+) -> list[Snapshot]:
     """The gradient steps this batch owes (``agent.updates_per_frame`` per frame collected).
 
-    Returns ``(updates, policy snapshot)`` after every ``snapshot_every`` of them (none after
-    the last: that is the policy now), for the evaluation that follows.
+    Returns a :class:`Snapshot` of the policy after each of them that brings the update count
+    to a multiple of ``train.eval_snapshot_every`` (none if 0), for the next evaluation.
     """
     progress = state.progress
+    snapshot_every = cfg.train.eval_snapshot_every
     snapshots = []
     if progress.frames < cfg.train.init_random_frames:
         return snapshots
@@ -183,14 +196,16 @@ def update(
     lr = learning_rate(cfg.agent.lr, cfg.agent.lr_final, progress.frames / cfg.train.total_frames)
     set_learning_rate(state.optimizers, lr)  # from progress alone, so resuming keeps it
     steps = int(progress.updates_owed)
-    for step in range(1, steps + 1):
+    for _ in range(steps):
         batch = state.buffer.sample()
         losses = state.update(batch)  # writes each transition's TD error into the batch
         update_priorities(state.buffer, batch)
         state.target_updater.step()
         progress.updates += 1
-        if snapshot_every and step % snapshot_every == 0 and step < steps:
-            snapshots.append((progress.updates, policy_snapshot(state.actor)))
+        if snapshot_every and progress.updates % snapshot_every == 0:
+            snapshots.append(
+                Snapshot(progress.frames, progress.updates, policy_snapshot(state.actor))
+            )
     progress.updates_owed -= steps
     clock.lap("update")
     if steps:
@@ -215,44 +230,45 @@ def evaluate_and_keep_best(
     logs: Logs,
     clock: PhaseClock,
     bar,
-    snapshots: list[tuple[int, TensorDictBase]],
-) -> bool:
-    """Evaluate the deterministic policy, and the policy ``snapshots`` of the last batch before
-    it, in update order; keep the best return as best.pt and the first to meet the bar as
-    solved.pt; log a row for each. Returns whether any met the bar."""
+    policies: list[Snapshot],
+    now: bool = True,
+) -> None:
+    """Evaluate the deterministic ``policies`` (in update order) in one batched rollout; keep
+    the best return as best.pt and the first to meet the bar as solved.pt; log a row for each,
+    and, where the last one is the policy ``now`` (a scheduled evaluation), its metrics to
+    TensorBoard and the progress bar."""
     progress = state.progress
-    progress.last_eval = progress.frames
-    policies = [*snapshots, (progress.updates, policy_snapshot(state.actor))]
     evaluations = evaluate_snapshots(
-        eval_env(len(policies)), state.actor, [snapshot for _, snapshot in policies]
+        eval_env(len(policies)), state.actor, [policy.parameters for policy in policies]
     )
     clock.lap("eval")
-    any_solved = False
-    for (updates, snapshot), evaluation in zip(policies, evaluations, strict=True):
+    for policy, evaluation in zip(policies, evaluations, strict=True):
         metrics = evaluation.metrics
         solved = is_solved(metrics, cfg.solved)
-        any_solved |= solved
-        metrics.update(frames=progress.frames, updates=updates, solved=solved)
+        metrics.update(frames=policy.frames, updates=policy.updates, solved=solved)
         if metrics["return"] > progress.best_return:
             progress.best_return = metrics["return"]
-            state.save_policy(run.checkpoint(BEST), metrics, snapshot)
+            state.save_policy(run.checkpoint(BEST), metrics, policy.parameters)
         if solved and progress.first_solved is None:
-            progress.first_solved = progress.frames
-            state.save_policy(run.checkpoint(SOLVED), metrics, snapshot)
+            progress.first_solved = policy.frames
+            state.save_policy(run.checkpoint(SOLVED), metrics, policy.parameters)
     clock.lap("checkpoint")
     for evaluation in evaluations:
         # the loop's seconds up to here, all of them in the phases' columns
         evaluation.metrics.update(wall_time=clock.elapsed(), unix_time=time.time())
         evaluation.metrics.update({f"{phase}_s": clock.seconds[phase] for phase in PHASES})
-        logs.evaluations.add(evaluation.metrics)
-    metrics = evaluations[-1].metrics  # the policy now
-    for key in ("return", "success_rate", "energy_ratio", "angle_correlation"):
-        if metrics[key] is not None:
-            logs.scalar(f"eval/{key}", metrics[key], progress.frames)
-    best = f"{progress.best_return:.2f}"
-    bar.set_postfix(eval_return=f"{metrics['return']:.2f}", best=best, solved=any_solved)
+    logs.evaluations.add(*(evaluation.metrics for evaluation in evaluations))
+    metrics = evaluations[-1].metrics
+    if now:
+        for key in ("return", "success_rate", "energy_ratio", "angle_correlation"):
+            if metrics[key] is not None:
+                logs.scalar(f"eval/{key}", metrics[key], progress.frames)
+        bar.set_postfix(
+            eval_return=f"{metrics['return']:.2f}",
+            best=f"{progress.best_return:.2f}",
+            solved=progress.first_solved is not None,
+        )
     clock.lap("log")
-    return any_solved
 
 
 def checkpoint(state: TrainingState, cfg, run: RunFolder, logs: Logs, clock: PhaseClock) -> None:

@@ -12,7 +12,7 @@ import time
 import pytest
 import torch
 
-from tests.conftest import ROOT, TINY_TRAIN, run_module
+from tests.conftest import ROOT, TINY_TRAIN, evaluation_columns, run_module
 
 # Longer than the shared tiny run so that a signal lands part way; checkpoints every batch.
 RUN = [
@@ -49,16 +49,30 @@ def finished(run_dir):
     return last["progress"], buffer_size, rows, metrics
 
 
+def evaluated_policies(run_dir) -> list[dict[str, str]]:
+    """Each row of ``evaluations.csv`` without its clock columns: which policy (frames, updates)
+    and how it did, in the order written."""
+    return evaluation_columns(
+        run_dir, "frames", "updates", "return", "success_rate", "energy_ratio", "solved"
+    )
+
+
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory):
-    """What an uninterrupted run of RUN ends with."""
+def reference_dir(tmp_path_factory):
+    """The folder of an uninterrupted run of RUN."""
     run_dir = tmp_path_factory.mktemp("whole") / "run"
     result = run_module("migration.train", *RUN, f"hydra.run.dir={run_dir}")
     assert result.returncode == 0, result.stderr[-2000:]
-    return finished(run_dir)
+    return run_dir
 
 
-def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path, reference):
+@pytest.fixture(scope="module")
+def reference(reference_dir):
+    """What an uninterrupted run of RUN ends with."""
+    return finished(reference_dir)
+
+
+def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path, reference, reference_dir):
     run_dir = tmp_path / "run"
     process = start(run_dir)
     wait_for_checkpoint(run_dir, process)
@@ -79,9 +93,11 @@ def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path, reference):
     assert buffer_size == ref_buffer_size == 8192
     assert rows == ref_rows  # same episodes, same returns, no duplicate and no gap
     assert metrics == ref_metrics
+    # the snapshots taken before the signal were evaluated before its checkpoint, the rest after
+    assert evaluated_policies(run_dir) == evaluated_policies(reference_dir)
 
 
-def test_sigkill_leaves_loadable_files_and_resume_finishes(tmp_path, reference):
+def test_sigkill_leaves_loadable_files_and_resume_finishes(tmp_path, reference, reference_dir):
     run_dir = tmp_path / "run"
     process = start(run_dir)
     wait_for_checkpoint(run_dir, process)
@@ -105,6 +121,7 @@ def test_sigkill_leaves_loadable_files_and_resume_finishes(tmp_path, reference):
     assert buffer_size == ref_buffer_size
     assert rows == ref_rows
     assert metrics == ref_metrics
+    assert evaluated_policies(run_dir) == evaluated_policies(reference_dir)
 
 
 def test_same_seed_gives_identical_runs(tmp_path, reference):

@@ -135,6 +135,20 @@ def test_the_compilable_relu_is_nn_relu_to_the_bit_when_eager():
     assert all(torch.equal(a, b) for a, b in zip(ours, theirs, strict=True))
 
 
+def test_the_compilable_relu_acts_without_autograd_through_torch_relu_itself():
+    x = torch.randn(64, 16)
+
+    def operators(grad: bool) -> tuple[torch.Tensor, set[str]]:
+        with torch.set_grad_enabled(grad), torch.profiler.profile() as profile:
+            out = CompilableReLU()(x.clone().requires_grad_(grad))
+        return out.detach(), {event.key for event in profile.key_averages()}
+
+    (plain, plain_ops), (tracked, tracked_ops) = operators(False), operators(True)
+    assert torch.equal(plain, torch.relu(x)) and torch.equal(plain, tracked)
+    assert "migration::relu" in tracked_ops  # with autograd: the operator that saves its output
+    assert "migration::relu" not in plain_ops and "aten::relu" in plain_ops
+
+
 @pytest.mark.parametrize("activation", ["relu", "silu"])
 def test_the_compiled_update_computes_the_eager_losses_and_gradients(activation):
     (eager_losses, eager_grads, eager_td_error) = first_update(activation, compile=False)

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -80,66 +81,80 @@ def test_the_phases_of_each_evaluation_row_add_up_to_the_loops_wall_clock(tiny_r
     assert [r["wall_time"] for r in rows] == sorted(r["wall_time"] for r in rows)
 
 
+OUTCOME = ("frames", "updates", "wall_time", "return", "success_rate", "energy_ratio")
+
+
+def evaluations_of(run_dir: Path) -> list[list[dict[str, str]]]:
+    """The rows of each evaluation of a run (those written together share their ``wall_time``),
+    the policy now last, without their ``wall_time``."""
+    groups: dict[str, list[dict[str, str]]] = {}
+    for row in evaluation_columns(run_dir, *OUTCOME, "angle_correlation"):
+        groups.setdefault(row.pop("wall_time"), []).append(row)
+    return list(groups.values())
+
+
 def test_evaluating_after_every_batch_leaves_the_training_as_it_is(tiny_run, tmp_path):
     """An evaluation draws none of the training's random numbers: a run evaluated after every
-    batch (256 frames) has, at every 1024 frames, the evaluations of the tiny run evaluated every
-    1024 frames, and ends with the same networks."""
+    batch (256 frames) has every row of the tiny run evaluated every 1024 frames (its policies
+    now and the snapshots between), and ends with the same networks."""
     run_dir = tmp_path / "dense"
     result = run_module(
         "migration.train", *TINY_TRAIN, "train.eval_every_frames=256", f"hydra.run.dir={run_dir}"
     )
     assert result.returncode == 0, result.stderr[-3000:]
-    outcome = ("frames", "updates", "return", "success_rate", "energy_ratio", "angle_correlation")
-
-    def evaluations(run):
-        return {row["frames"]: row for row in evaluation_columns(run, *outcome)}
-
-    dense, sparse = evaluations(run_dir), evaluations(tiny_run)
-    assert len(dense) == 12 and len(sparse) == 3 and set(sparse) <= set(dense)
-    assert all(dense[frames] == sparse[frames] for frames in sparse)
+    dense, sparse = evaluations_of(run_dir), evaluations_of(tiny_run)
+    assert len(dense) == 12 and len(sparse) == 3
+    assert [group[-1]["frames"] for group in sparse] == ["1024", "2048", "3072"]
+    dense_rows = {row["updates"]: row for group in dense for row in group}
+    sparse_rows = [row for group in sparse for row in group]
+    assert len(sparse_rows) > len(sparse)  # snapshots among them
+    assert all(dense_rows[row["updates"]] == row for row in sparse_rows)
     ours, theirs = (load_checkpoint(run / "checkpoints" / "last.pt") for run in (run_dir, tiny_run))
     for key in ("actor", "loss"):
         assert ours[key].keys() == theirs[key].keys()
         assert all(torch.equal(ours[key][k], theirs[key][k]) for k in ours[key]), key
 
 
-def test_snapshots_of_the_last_batch_are_evaluated_beside_the_policy_and_change_nothing_else(
+def test_snapshots_since_the_last_evaluation_are_evaluated_and_change_nothing_else(
     tiny_run, tmp_path
 ):
     """With ``train.eval_snapshot_every=4`` each evaluation has a row for the policy after every
-    4 of the last batch's 12 or 13 updates, then the row of the policy now, which is the tiny
-    run's row to the digit; the networks end as the tiny run's; best.pt is the best row, and the
+    multiple of 4 updates since the evaluation before, with the frames collected then, and last
+    the row of the policy now, which is the tiny run's (every 8) row to the digit, as are the
+    snapshots both have; the networks end as the tiny run's; best.pt is the best row, and the
     final evaluation of it gives that row's metrics again."""
     run_dir = tmp_path / "snapshots"
     result = run_module(
         "migration.train", *TINY_TRAIN, "train.eval_snapshot_every=4", f"hydra.run.dir={run_dir}"
     )
     assert result.returncode == 0, result.stderr[-3000:]
-    outcome = ("frames", "updates", "return", "success_rate", "energy_ratio", "angle_correlation")
-
-    def by_evaluation(run) -> dict[str, list[dict]]:
-        groups: dict[str, list[dict]] = {}
-        for row in evaluation_columns(run, *outcome):
-            groups.setdefault(row["frames"], []).append(row)
-        return groups
-
-    groups, theirs = by_evaluation(run_dir), by_evaluation(tiny_run)  # theirs: every 8 (default)
-    assert list(groups) == list(theirs) == ["1024", "2048", "3072"]
-    for frames, rows in groups.items():
-        assert rows[-1] == theirs[frames][-1]  # the policy now
-        *snapshots, now = [int(r["updates"]) for r in rows]
-        assert any(snapshots == list(range(now - steps + 4, now, 4)) for steps in (12, 13))
-        assert len({r["return"] for r in rows}) == len(rows)  # four policies
-    ours, tiny = (load_checkpoint(run / "checkpoints" / "last.pt") for run in (run_dir, tiny_run))
+    groups, theirs = evaluations_of(run_dir), evaluations_of(tiny_run)
+    assert [g[-1] for g in groups] == [g[-1] for g in theirs]  # the policies now
+    assert [g[-1]["frames"] for g in groups] == ["1024", "2048", "3072"]
+    before = 0  # updates at the evaluation before
+    for rows in groups:
+        *snapshots, now = rows
+        updates = int(now["updates"])
+        assert [int(r["updates"]) for r in snapshots] == [
+            u for u in range(4, updates, 4) if u > before
+        ]
+        frames = [int(r["frames"]) for r in rows]
+        assert frames == sorted(frames) and frames[0] > int(now["frames"]) - 1024
+        assert len({r["return"] for r in rows}) == len(rows)  # as many policies as rows
+        before = updates
+    every_8 = {row["updates"]: row for group in theirs for row in group}
+    ours = [row for group in groups for row in group]
+    assert sum(row["updates"] in every_8 for row in ours) > len(groups)
+    assert all(every_8[row["updates"]] == row for row in ours if row["updates"] in every_8)
+    last, tiny = (load_checkpoint(run / "checkpoints" / "last.pt") for run in (run_dir, tiny_run))
     for key in ("actor", "loss"):
-        assert all(torch.equal(ours[key][k], tiny[key][k]) for k in ours[key]), key
-    rows = [row for group in groups.values() for row in group]
-    best = max(rows, key=lambda row: float(row["return"]))
+        assert all(torch.equal(last[key][k], tiny[key][k]) for k in last[key]), key
+    best = max(ours, key=lambda row: float(row["return"]))
     saved = load_checkpoint(run_dir / "checkpoints" / "best.pt")["metrics"]
     assert (str(saved["frames"]), str(saved["updates"])) == (best["frames"], best["updates"])
     final = json.loads((run_dir / "eval" / "metrics.json").read_text())
     assert final["checkpoint"] == "best.pt" and final["return"] == saved["return"]
-    assert best not in [group[-1] for group in groups.values()]  # a snapshot, not a policy now
+    assert best not in [group[-1] for group in groups]  # a snapshot, not a policy now
 
 
 def test_tensorboard_has_the_promised_scalars(tiny_run):
@@ -223,10 +238,11 @@ def test_bad_config_fails_fast_naming_the_field(override, field, tmp_path):
 def test_stop_when_solved_keeps_and_evaluates_the_first_policy_that_meets_the_bar(carried_run):
     run_dir = carried_run
     solved = torch.load(run_dir / "checkpoints" / "solved.pt", weights_only=True)
-    assert solved["metrics"]["solved"] and solved["metrics"]["frames"] == 1024  # first eval
+    first = evaluations_of(run_dir)[0][0]  # of the first evaluation, its first policy
+    assert solved["metrics"]["solved"] and first["updates"] == str(solved["metrics"]["updates"])
     last = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=True)
-    assert last["progress"]["first_solved"] == 1024
-    assert last["progress"]["frames"] < 3072  # stopped there
+    assert last["progress"]["first_solved"] == solved["metrics"]["frames"] == int(first["frames"])
+    assert last["progress"]["frames"] == 1024  # stopped at that first evaluation
     metrics = json.loads((run_dir / "eval" / "metrics.json").read_text())
     assert metrics["checkpoint"] == "solved.pt" and metrics["success_rate"] == 1.0
     assert metrics["E_propel_naive"] > 0 and metrics["energy_ratio"] == pytest.approx(

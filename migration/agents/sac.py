@@ -77,10 +77,14 @@ class CompilableReLU(nn.Module):
     not see into: the kernels and numbers of ``nn.ReLU``, but a compiled update keeps the float
     output for the backward where it would keep a bool mask, whose compiled store is slow on
     the CPU (docs/benchmarks.md). Eager, the two operators' dispatch costs more than
-    ``nn.ReLU``, so the networks use it only under ``SACConfig.compile``."""
+    ``nn.ReLU`` (about 0.1 ms a call), so the networks use it only under ``SACConfig.compile``,
+    and without autograd (acting in the collector and in evaluations) it is ``torch.relu``
+    itself, the kernel ``migration::relu`` runs: the same numbers, with nothing to save."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return _relu(x)
+        if torch.is_grad_enabled() or torch.compiler.is_compiling():
+            return _relu(x)  # compiled graphs keep the operator whether or not grad is on
+        return torch.relu(x)
 
 
 # The hidden layers' nonlinearity by name (SACConfig.activation).

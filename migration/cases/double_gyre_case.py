@@ -42,10 +42,10 @@ CASE = Case(
             "dt": 0.1,
             "t_max": 20.0,
         },
-        # an evaluation after every collector batch of the default 128 agents x 10 steps, of the
-        # policy after every 8 of the batch's 80 updates (ten policies in one rollout of ten
-        # agents, 0.15-0.3 s): the first policy to meet the bar is not missed (docs/choices.md)
-        "train": {"eval_every_frames": 1280, "eval_snapshot_every": 8},
+        # an evaluation after every 4 collector batches of the default 128 agents x 10 steps, of
+        # the policy after every 8 of their 320 updates (40 policies in one rollout of 40 agents,
+        # about 0.35 s): the first policy to meet the bar is not missed (docs/choices.md)
+        "train": {"eval_every_frames": 5120, "eval_snapshot_every": 8},
     },
     figures=figures,
 )
