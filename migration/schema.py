@@ -121,11 +121,13 @@ class TrainLoopConfig:
     total_frames: int = 600_000  # environment frames (agent steps, summed over agents)
     steps_per_batch: int = 10  # batched env steps per collector batch (frames = this x agents)
     init_random_frames: int = 10_000  # uniformly random actions before learning starts
-    # deterministic evaluation from env.start, and best.pt (the double gyre sets 1280: every batch)
+    # deterministic evaluation from env.start, and best.pt (the double gyre sets 5120: every 4
+    # batches)
     eval_every_frames: int = 10_000
-    # > 0: each evaluation also evaluates the policy as it was after every this many of the
-    # last batch's updates, all in one batched rollout (evaluations.csv gets a row for each);
-    # training is left as it is (docs/choices.md). 0: the policy at the evaluation alone
+    # > 0: each evaluation also evaluates the policy as it was after every multiple of this many
+    # updates since the evaluation before, all in one batched rollout (evaluations.csv gets a row
+    # for each); training is left as it is (docs/choices.md). 0: the policy at the evaluation
+    # alone
     eval_snapshot_every: int = 0
     checkpoint_every_frames: int = 20_000  # last.pt
     # stop at the first evaluation that meets `solved` and evaluate that policy (solved.pt);
