@@ -101,15 +101,13 @@ def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[
             store_batch(state, batch, multistep, logs)
             last = progress.frames >= cfg.train.total_frames
             snapshots += update(state, cfg, logs, clock)
-            if progress.frames - progress.last_eval >= cfg.train.eval_every_frames or last:
+            scheduled = progress.frames - progress.last_eval >= cfg.train.eval_every_frames or last
+            if scheduled:
                 progress.last_eval = progress.frames
-                now = Snapshot(progress.frames, progress.updates, policy_snapshot(state.actor))
-                policies = [s for s in snapshots if s.updates < now.updates] + [now]
+                policies = with_policy_now(state, snapshots)
                 evaluate_and_keep_best(state, cfg, eval_env, run, logs, clock, bar, policies)
                 snapshots = []
-                stop = cfg.train.stop_when_solved and progress.first_solved is not None
-            else:
-                stop = False
+            stop = scheduled and cfg.train.stop_when_solved and progress.first_solved is not None
             bar.update(batch.numel())
             due = progress.frames - progress.last_checkpoint >= cfg.train.checkpoint_every_frames
             if due or last or stop or interrupt.signum is not None:
@@ -220,6 +218,13 @@ def update(
         logs.scalar("train/lr", lr, progress.frames)
         clock.lap("log")
     return snapshots
+
+
+def with_policy_now(state: TrainingState, snapshots: list[Snapshot]) -> list[Snapshot]:
+    """``snapshots`` and last the policy now (which replaces a snapshot taken at this update)."""
+    progress = state.progress
+    now = Snapshot(progress.frames, progress.updates, policy_snapshot(state.actor))
+    return [s for s in snapshots if s.updates < now.updates] + [now]
 
 
 def evaluate_and_keep_best(

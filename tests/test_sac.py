@@ -149,6 +149,19 @@ def test_the_compilable_relu_acts_without_autograd_through_torch_relu_itself():
     assert "migration::relu" not in plain_ops and "aten::relu" in plain_ops
 
 
+def test_a_compiled_update_is_not_traced_again_after_a_checkpoints_state_dict():
+    """SACLoss registers its target entropy lazily; the state_dict a checkpoint takes must not
+    change the module under the compiled update (a second trace: seconds of every training)."""
+    torch.manual_seed(0)
+    cfg = SACConfig(hidden_sizes=[16], compile=True)
+    loss, _ = make_loss(*networks(cfg), cfg)
+    update = make_update(loss, make_optimizers(loss, cfg.lr), cfg)
+    update(transitions(terminated=False, truncated=False))
+    loss.state_dict()
+    with torch._dynamo.config.patch(error_on_recompile=True):
+        update(transitions(terminated=False, truncated=False))
+
+
 @pytest.mark.parametrize("activation", ["relu", "silu"])
 def test_the_compiled_update_computes_the_eager_losses_and_gradients(activation):
     (eager_losses, eager_grads, eager_td_error) = first_update(activation, compile=False)

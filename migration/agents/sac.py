@@ -310,6 +310,11 @@ def make_loss(actor, qvalue, cfg: Any) -> tuple[SACLoss, SoftUpdate]:
         # the TD target reads "done" (arrived, left or timed out) instead of "terminated"
         loss.set_keys(terminated="done")
     loss.make_value_estimator(gamma=cfg.gamma)
+    # SACLoss registers its target entropy as a buffer the first time it is read (its first
+    # loss, or the first checkpoint's state_dict): read now, the module is the same from the
+    # first update on, and a compiled update is traced once instead of again at the first
+    # checkpoint (6-7 s); the values and the state_dict are the same either way
+    _ = loss.target_entropy
     return loss, SoftUpdate(loss, tau=cfg.tau)
 
 
