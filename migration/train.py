@@ -3,9 +3,10 @@
 The loop reads top to bottom: collect a batch from N agents, store it, take gradient steps,
 and every so often evaluate the deterministic policy from the task's start, with its snapshots
 taken since the evaluation before (``train.eval_snapshot_every``; the best evaluation return is
-kept as ``checkpoints/best.pt``, the paper's "best model"; the first evaluation that meets the
-``solved`` bar as ``checkpoints/solved.pt``) and write a checkpoint. At the end the
-policy training ended on is evaluated against the naive agent into ``eval/``.
+kept as ``checkpoints/best.pt``, the paper's "best model"; the first policy evaluated that
+meets the ``solved`` bar as ``checkpoints/solved.pt``) and write a checkpoint, evaluating the
+snapshots not yet evaluated first. At the end the policy training ended on is evaluated
+against the naive agent into ``eval/``.
 
 SIGINT or SIGTERM finishes the current batch of updates, writes a checkpoint and exits;
 ``python -m migration.train resume=<run dir>`` continues exactly where the checkpoint left off.
@@ -258,10 +259,11 @@ def evaluate_and_keep_best(
             progress.first_solved = policy.frames
             state.save_policy(run.checkpoint(SOLVED), metrics, policy.parameters)
     clock.lap("checkpoint")
+    # the loop's seconds up to here, all of them in the phases' columns, the same in each row
+    clocks = {f"{phase}_s": clock.seconds[phase] for phase in PHASES}
+    clocks.update(wall_time=clock.elapsed(), unix_time=time.time())
     for evaluation in evaluations:
-        # the loop's seconds up to here, all of them in the phases' columns
-        evaluation.metrics.update(wall_time=clock.elapsed(), unix_time=time.time())
-        evaluation.metrics.update({f"{phase}_s": clock.seconds[phase] for phase in PHASES})
+        evaluation.metrics.update(clocks)
     logs.evaluations.add(*(evaluation.metrics for evaluation in evaluations))
     metrics = evaluations[-1].metrics
     if now:
