@@ -140,6 +140,7 @@ def make_networks(cfg: SACConfig, env: MigrationEnv, device: str) -> tuple[Any, 
         cfg.hidden_sizes,
         cfg.activation,
         cfg.compile,
+        cfg.critic_layer_norm,
     )
     return actor.to(device), qvalue.to(device)
 

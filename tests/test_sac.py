@@ -171,3 +171,21 @@ def test_the_compiled_update_computes_the_eager_losses_and_gradients(activation)
     assert torch.allclose(eager_grads, grads, rtol=1e-4, atol=1e-6)
     assert grads.abs().max() > 1e-3
     assert td_error.shape == (BATCH,) and torch.allclose(eager_td_error, td_error, rtol=1e-5)
+
+
+def test_critic_layer_norm_normalises_each_hidden_layer_of_the_critics_alone():
+    torch.manual_seed(0)
+    cfg = SACConfig(hidden_sizes=[32, 16], critic_layer_norm=True)
+    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes, layer_norm=cfg.critic_layer_norm)
+    norms = [m for m in qvalue.modules() if isinstance(m, nn.LayerNorm)]
+    assert [m.normalized_shape for m in norms] == [(32,), (16,)]
+    seen = []
+    for norm in norms:
+        norm.register_forward_hook(lambda module, args, out: seen.append(out))
+    batch = transitions(terminated=False, truncated=False)
+    assert qvalue(batch)["state_action_value"].shape == (BATCH, 1)
+    for out in seen:  # [BATCH, width]: zero mean, unit variance over each row's features
+        assert out.mean(-1).abs().max() < 1e-5
+        assert out.var(-1, unbiased=False).sub(1).abs().max() < 1e-3
+    plain = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes)
+    assert not any(isinstance(m, nn.LayerNorm) for m in plain.modules())

@@ -138,6 +138,9 @@ class SACConfig:
     # replay and an evaluation every batch it met the bar on all five seeds with fewer updates
     # at the median than the eager update (docs/benchmarks.md); agent=sac_paper stays eager.
     compile: bool = False
+    # LayerNorm after each hidden Linear of the critics (before the activation; Ball et al.
+    # 2023 use it to keep Q from diverging at large learning rates); the actor has none.
+    critic_layer_norm: bool = False
 
     def check(self, prefix: str = "agent") -> None:
         require(
@@ -276,21 +279,34 @@ def make_qvalue(
     hidden_sizes: list[int],
     activation: str = "relu",
     compiled: bool = False,
+    layer_norm: bool = False,
 ):
-    """Critic ``(observation [N, D], action [N, A]) -> state_action_value [N, 1]``."""
-    net = _mlp(observation_size + action_size, 1, hidden_sizes, activation, compiled)
+    """Critic ``(observation [N, D], action [N, A]) -> state_action_value [N, 1]``, with a
+    LayerNorm after each hidden Linear if ``layer_norm``."""
+    net = _mlp(observation_size + action_size, 1, hidden_sizes, activation, compiled, layer_norm)
     return ValueOperator(net, in_keys=["action", "observation"])
 
 
 def _mlp(
-    in_features: int, out_features: int, hidden_sizes: list[int], activation: str, compiled: bool
+    in_features: int,
+    out_features: int,
+    hidden_sizes: list[int],
+    activation: str,
+    compiled: bool,
+    layer_norm: bool = False,
 ) -> MLP:
-    """The actor's and the critics' network: ``hidden_sizes`` layers of ``activation``."""
+    """The actor's and the critics' network: ``hidden_sizes`` layers of ``activation``, each
+    after a LayerNorm of its Linear's output if ``layer_norm``."""
+    norm = {
+        "norm_class": nn.LayerNorm,
+        "norm_kwargs": [{"normalized_shape": h} for h in hidden_sizes],
+    }
     return MLP(
         in_features=in_features,
         out_features=out_features,
         num_cells=list(hidden_sizes),
         activation_class=activation_class(activation, compiled),
+        **(norm if layer_norm else {}),
     )
 
 
