@@ -34,7 +34,7 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from migration import build, plots, schema
+from migration import build, schema
 from migration.agents.naive import naive_trajectory, trajectory_energies
 from migration.agents.sac import SnapshotPolicy, policy_snapshot
 from migration.atomic import write_json_atomic, write_text_atomic
@@ -447,6 +447,8 @@ def write_evaluation(
         write_text_atomic(out / "pairs.csv", pairs_csv(evaluation))
     if not cfg.eval.figures:
         return metrics
+    from migration import plots  # matplotlib takes 0.6 s to import: not at a training's start
+
     if over_pairs:
         ratios = [energy_ratio(evaluation, i) for i in range(len(evaluation.smart))]
         figures = plots.pairs_figures(evaluation.flow, evaluation.smart, evaluation.naive, ratios)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from migration import plots
 from migration.cases import Case
 from migration.flows.double_gyre import DoubleGyreConfig
 
@@ -12,6 +11,8 @@ from migration.flows.double_gyre import DoubleGyreConfig
 def figures(out: Path, evaluation, episodes: dict | None) -> list[Path]:
     """Fig-DG_trajectory, -trajectory-compare, -energy-compare, _trajectory_with_prop_velocity
     and, given the training episodes (``run_folder.read_episodes``), Fig-DG-training."""
+    from migration import plots  # matplotlib takes 0.6 s to import: not at a training's start
+
     smart, naive = evaluation.smart[evaluation.best], evaluation.naive[evaluation.best]
     flow, start, goal = evaluation.flow, evaluation.start, evaluation.goal
     drawn = {

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from migration import plots
 from migration.cases import Case
 from migration.flows.recorder import RecordedRayleighBenardConfig
 
@@ -20,6 +19,8 @@ from migration.flows.recorder import RecordedRayleighBenardConfig
 def figures(out: Path, evaluation, episodes: dict | None) -> list[Path]:
     """Fig-RB_trajectory, -trajectory-compare, -energy-compare of the best release and, given
     the training episodes, Fig-RB-training with insets of two failed releases and the best."""
+    from migration import plots  # matplotlib takes 0.6 s to import: not at a training's start
+
     best = evaluation.best
     smart, naive = evaluation.smart[best], evaluation.naive[best]
     flow, start, goal = evaluation.flow, evaluation.start, evaluation.goal
