@@ -5,10 +5,20 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 from migration.bench.time_to_solved import TINY_TRAINING
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def pytest_configure(config):
+    """One torch thread in each worker and in each process a test starts: the two workers
+    share the two cores, and a second OpenMP thread per worker would oversubscribe them (each
+    parallel region then waits for a thread the other worker's process holds)."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
+
 
 # A training run small enough for the suite: short episodes, tiny networks, a few updates.
 TINY_TRAIN = [*TINY_TRAINING, "train.total_frames=3072"]

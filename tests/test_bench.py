@@ -16,6 +16,7 @@ def test_every_suite_writes_a_list_of_records_in_its_quick_form(tmp_path):
         assert result.returncode == 0, f"{suite}: {result.stderr[-3000:]}"
         records = json.loads(path.read_text())
         assert isinstance(records, list) and records, suite
+        assert records[0]["name"].startswith("machine/") and records[0]["value"] >= 1  # cores
         for record in records:
             assert set(record) == RECORD_KEYS, (suite, record)
             assert isinstance(record["name"], str) and isinstance(record["unit"], str)

@@ -14,7 +14,8 @@ def test_records_are_written_as_strict_json(tmp_path):
     )
     text = path.read_text()
     assert "NaN" not in text  # a figure that was not measured is null, not a non-JSON NaN
-    measured, missing = json.loads(text)
+    machine, measured, missing = json.loads(text)
+    assert machine["name"].startswith("machine/") and machine["unit"] == "cores"
     assert measured == {
         "name": "lbm/mlups",
         "value": 120.0,
