@@ -106,6 +106,7 @@ def sweep_and_summarize(sweep_dir, *launcher):
         "seed=0",
         *TINY_TRAIN,
         "train.total_frames=1024",
+        "eval.figures=false",  # the summary's figures are checked, not each job's
         *carried_task(),
         *launcher,
         f"hydra.sweep.dir={sweep_dir}",

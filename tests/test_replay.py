@@ -80,7 +80,11 @@ def test_a_prioritized_run_resumed_from_its_checkpoint_equals_the_whole_run(tiny
     assert OmegaConf.load(tiny_run / ".hydra" / "config.yaml").agent.priority_alpha > 0
     part = tmp_path / "part"
     result = run_module(
-        "migration.train", *TINY_TRAINING, "train.total_frames=2048", f"hydra.run.dir={part}"
+        "migration.train",
+        *TINY_TRAINING,
+        "train.total_frames=2048",
+        "eval.figures=false",  # the rows are compared, not the figures
+        f"hydra.run.dir={part}",
     )
     assert result.returncode == 0, result.stderr[-2000:]
     result = run_module("migration.train", f"resume={part}", "train.total_frames=3072")

@@ -65,7 +65,7 @@ def test_an_interrupted_run_leaves_its_results_so_far(tmp_path):
         "flow.compile=false",
         "flow.duration=20",
         "flow.average_from=0",
-        "flow.write_every=0.2",
+        "flow.write_every=4",  # a few interim writes before it diverges (at t ~ 17)
         "flow.check_every=10",
     )
     assert run.returncode == 1, run.stderr  # diverged

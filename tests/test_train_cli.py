@@ -99,7 +99,11 @@ def test_evaluating_after_every_batch_leaves_the_training_as_it_is(tiny_run, tmp
     now and the snapshots between), and ends with the same networks."""
     run_dir = tmp_path / "dense"
     result = run_module(
-        "migration.train", *TINY_TRAIN, "train.eval_every_frames=256", f"hydra.run.dir={run_dir}"
+        "migration.train",
+        *TINY_TRAIN,
+        "train.eval_every_frames=256",
+        "eval.figures=false",  # its rows and networks are compared, not its figures
+        f"hydra.run.dir={run_dir}",
     )
     assert result.returncode == 0, result.stderr[-3000:]
     dense, sparse = evaluations_of(run_dir), evaluations_of(tiny_run)
@@ -125,7 +129,11 @@ def test_snapshots_since_the_last_evaluation_are_evaluated_and_change_nothing_el
     final evaluation of it gives that row's metrics again."""
     run_dir = tmp_path / "snapshots"
     result = run_module(
-        "migration.train", *TINY_TRAIN, "train.eval_snapshot_every=4", f"hydra.run.dir={run_dir}"
+        "migration.train",
+        *TINY_TRAIN,
+        "train.eval_snapshot_every=4",
+        "eval.figures=false",  # its rows and networks are compared, not its figures
+        f"hydra.run.dir={run_dir}",
     )
     assert result.returncode == 0, result.stderr[-3000:]
     groups, theirs = evaluations_of(run_dir), evaluations_of(tiny_run)
