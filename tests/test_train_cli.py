@@ -93,19 +93,21 @@ def evaluations_of(run_dir: Path) -> list[list[dict[str, str]]]:
     return list(groups.values())
 
 
+def tiny_run_with(run_dir: Path, override: str) -> Path:
+    """The tiny run's training with one override more, into ``run_dir``, without figures (its
+    rows and networks are compared with the tiny run's, not its figures)."""
+    result = run_module(
+        "migration.train", *TINY_TRAIN, override, "eval.figures=false", f"hydra.run.dir={run_dir}"
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    return run_dir
+
+
 def test_evaluating_after_every_batch_leaves_the_training_as_it_is(tiny_run, tmp_path):
     """An evaluation draws none of the training's random numbers: a run evaluated after every
     batch (256 frames) has every row of the tiny run evaluated every 1024 frames (its policies
     now and the snapshots between), and ends with the same networks."""
-    run_dir = tmp_path / "dense"
-    result = run_module(
-        "migration.train",
-        *TINY_TRAIN,
-        "train.eval_every_frames=256",
-        "eval.figures=false",  # its rows and networks are compared, not its figures
-        f"hydra.run.dir={run_dir}",
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_dir = tiny_run_with(tmp_path / "dense", "train.eval_every_frames=256")
     dense, sparse = evaluations_of(run_dir), evaluations_of(tiny_run)
     assert len(dense) == 12 and len(sparse) == 3
     assert [group[-1]["frames"] for group in sparse] == ["1024", "2048", "3072"]
@@ -127,15 +129,7 @@ def test_snapshots_since_the_last_evaluation_are_evaluated_and_change_nothing_el
     the row of the policy now, which is the tiny run's (every 8) row to the digit, as are the
     snapshots both have; the networks end as the tiny run's; best.pt is the best row, and the
     final evaluation of it gives that row's metrics again."""
-    run_dir = tmp_path / "snapshots"
-    result = run_module(
-        "migration.train",
-        *TINY_TRAIN,
-        "train.eval_snapshot_every=4",
-        "eval.figures=false",  # its rows and networks are compared, not its figures
-        f"hydra.run.dir={run_dir}",
-    )
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_dir = tiny_run_with(tmp_path / "snapshots", "train.eval_snapshot_every=4")
     groups, theirs = evaluations_of(run_dir), evaluations_of(tiny_run)
     assert [g[-1] for g in groups] == [g[-1] for g in theirs]  # the policies now
     assert [g[-1]["frames"] for g in groups] == ["1024", "2048", "3072"]
