@@ -26,7 +26,7 @@ TINY_TRAIN = [*TINY_TRAINING, "train.total_frames=3072"]
 
 def run_module(module: str, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     """Run ``python -m module args`` from the repository root, as a user would."""
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}  # OMP_NUM_THREADS=1: pytest_configure
     return subprocess.run(
         [sys.executable, "-m", module, *args],
         cwd=ROOT,

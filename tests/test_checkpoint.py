@@ -298,7 +298,7 @@ def killed_runs(tmp_path_factory):
     runs["sigterm"] = {"dir": str(root / "sigterm"), "sigterm": "final eval", "resume": True}
     runs["sigterm_in_setup"] = {"dir": str(root / "setup"), "sigterm": "setup"}
     plan = {"overrides": KILL_RUN, "runs": runs, "killed": KILLED}
-    env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     result = subprocess.run(
         [sys.executable, "-c", DRIVER, json.dumps(plan)],
         cwd=ROOT, capture_output=True, text=True, timeout=600, env=env,

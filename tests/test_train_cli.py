@@ -2,7 +2,6 @@
 
 import csv
 import json
-import os
 import shutil
 import signal
 import subprocess
@@ -267,7 +266,6 @@ def test_a_second_writer_is_refused_at_once_naming_the_first(tmp_path):
         [sys.executable, "-m", "migration.train", *TINY_TRAIN, "train.total_frames=100000",
          "eval.figures=false", f"hydra.run.dir={run_dir}"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 120
