@@ -297,16 +297,17 @@ def _mlp(
 ) -> MLP:
     """The actor's and the critics' network: ``hidden_sizes`` layers of ``activation``, each
     after a LayerNorm of its Linear's output if ``layer_norm``."""
-    norm = {
-        "norm_class": nn.LayerNorm,
-        "norm_kwargs": [{"normalized_shape": h} for h in hidden_sizes],
-    }
+    norm = (
+        {"norm_class": nn.LayerNorm, "norm_kwargs": [{"normalized_shape": h} for h in hidden_sizes]}
+        if layer_norm
+        else {}
+    )
     return MLP(
         in_features=in_features,
         out_features=out_features,
         num_cells=list(hidden_sizes),
         activation_class=activation_class(activation, compiled),
-        **(norm if layer_norm else {}),
+        **norm,
     )
 
 

@@ -50,7 +50,7 @@ def machine() -> Record:
     except OSError:
         pass
     capability = torch.backends.cpu.get_cpu_capability()
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = len(os.sched_getaffinity(0))  # as schema.threads_per_job counts them
     return Record(f"machine/{model}, {capability}, torch {torch.__version__}", cores, "cores")
 
 
