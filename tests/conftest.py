@@ -1,7 +1,15 @@
+import contextlib
 import csv
+import io
+import logging
 import os
+import runpy
+import signal
 import subprocess
 import sys
+import traceback
+import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -24,17 +32,64 @@ def pytest_configure(config):
 TINY_TRAIN = [*TINY_TRAINING, "train.total_frames=3072"]
 
 
-def run_module(module: str, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
-    """Run ``python -m module args`` from the repository root, as a user would."""
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}  # OMP_NUM_THREADS=1: pytest_configure
-    return subprocess.run(
-        [sys.executable, "-m", module, *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=env,
-    )
+@contextlib.contextmanager
+def process_state_kept() -> Iterator[None]:
+    """Puts back what a command may change in the process that runs it: ``sys.argv``, the
+    working folder (Hydra's ``version_base=None`` apps change into their run folder), the
+    environment (Hydra's ``env_set``), torch's threads and the root logger's handlers."""
+    argv, cwd, environ, threads = sys.argv, os.getcwd(), dict(os.environ), torch.get_num_threads()
+    root = logging.getLogger()
+    handlers, level = root.handlers[:], root.level
+    try:
+        yield
+    finally:
+        sys.argv = argv
+        os.chdir(cwd)
+        os.environ.clear()
+        os.environ.update(environ)
+        torch.set_num_threads(threads)
+        for handler in root.handlers:
+            if handler not in handlers:
+                handler.close()
+        root.handlers[:] = handlers
+        root.setLevel(level)
+
+
+def run_in_process(module: str, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    """Run the command ``python -m module args`` in this process: the module run as
+    ``__main__`` with ``sys.argv`` set, as the interpreter runs it, its output captured and the
+    exit status of its ``SystemExit`` (or 1 and the traceback on stderr, as an interpreter would
+    give). The same entry point as the user's command without a new interpreter's seconds of
+    imports; past ``timeout`` seconds it raises ``subprocess.TimeoutExpired``, as
+    ``subprocess.run`` would. What needs a process of its own (a signal, a kill, a second
+    process beside it) starts one with ``subprocess``."""
+    command = [module, *args]
+
+    def expire(signum, frame):
+        raise subprocess.TimeoutExpired(command, timeout)
+
+    out, err, code = io.StringIO(), io.StringIO(), 0
+    with process_state_kept(), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        sys.argv = command
+        alarm = signal.signal(signal.SIGALRM, expire)
+        signal.setitimer(signal.ITIMER_REAL, timeout)
+        try:
+            with warnings.catch_warnings():  # "found in sys.modules": run afresh, as intended
+                warnings.simplefilter("ignore", RuntimeWarning)
+                runpy.run_module(module, run_name="__main__", alter_sys=True)
+        except SystemExit as exit:  # sys.exit(code), sys.exit() or sys.exit("message")
+            code = exit.code if isinstance(exit.code, int) else int(exit.code is not None)
+            if isinstance(exit.code, str):
+                print(exit.code, file=sys.stderr)
+        except subprocess.TimeoutExpired:
+            raise
+        except Exception:
+            traceback.print_exc()
+            code = 1
+        finally:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, alarm)
+    return subprocess.CompletedProcess(command, code, out.getvalue(), err.getvalue())
 
 
 def evaluation_columns(run_dir: Path, *keys: str) -> list[dict[str, str]]:
@@ -48,7 +103,7 @@ def evaluation_columns(run_dir: Path, *keys: str) -> list[dict[str, str]]:
 def tiny_run(tmp_path_factory) -> Path:
     """A finished tiny training run through the real Hydra entry point."""
     run_dir = tmp_path_factory.mktemp("train") / "run"
-    result = run_module("migration.train", *TINY_TRAIN, f"hydra.run.dir={run_dir}")
+    result = run_in_process("migration.train", *TINY_TRAIN, f"hydra.run.dir={run_dir}")
     assert result.returncode == 0, result.stderr[-3000:]
     return run_dir
 
@@ -69,7 +124,7 @@ def carried_run(tmp_path_factory) -> Path:
         position = position + dt * flow.velocity(position, torch.tensor([k * dt]))
     goal = [round(float(v), 4) for v in position[0]]
     run_dir = tmp_path_factory.mktemp("carried") / "run"
-    result = run_module(
+    result = run_in_process(
         "migration.train",
         *TINY_TRAIN,
         "env.start=[0.2,0.8]",

@@ -4,11 +4,11 @@ import pytest
 from PIL import Image
 
 from migration import animate
-from tests.conftest import run_module
+from tests.conftest import run_in_process
 
 
 def test_the_animation_command_writes_a_gif_of_the_run(tiny_run):
-    result = run_module("migration.animate", str(tiny_run), "--max-frames", "3", "--fps", "5")
+    result = run_in_process("migration.animate", str(tiny_run), "--max-frames", "3", "--fps", "5")
     assert result.returncode == 0, result.stderr[-3000:]
     gif = tiny_run / "eval" / "animation.gif"
     assert str(gif) in result.stdout

@@ -3,7 +3,7 @@
 import json
 import math
 
-from tests.conftest import run_module
+from tests.conftest import run_in_process
 
 SUITES = ("env", "lbm", "sac", "train")
 RECORD_KEYS = {"name", "value", "unit", "limit", "ratio"}
@@ -12,7 +12,7 @@ RECORD_KEYS = {"name", "value", "unit", "limit", "ratio"}
 def test_every_suite_writes_a_list_of_records_in_its_quick_form(tmp_path):
     for suite in SUITES:
         path = tmp_path / f"{suite}.json"
-        result = run_module("migration.bench", suite, "--quick", "--json", str(path))
+        result = run_in_process("migration.bench", suite, "--quick", "--json", str(path))
         assert result.returncode == 0, f"{suite}: {result.stderr[-3000:]}"
         records = json.loads(path.read_text())
         assert isinstance(records, list) and records, suite

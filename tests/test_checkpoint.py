@@ -27,7 +27,7 @@ from migration.checkpoint import (
     verify_file,
 )
 from migration.run_folder import RunFolder, read_evaluations
-from tests.conftest import ROOT, TINY_TRAIN, run_module
+from tests.conftest import ROOT, TINY_TRAIN, run_in_process
 
 OLD_RUN = Path(__file__).parent / "fixtures" / "run_before_restructure"
 
@@ -178,7 +178,9 @@ def test_resuming_a_damaged_folder_is_refused_in_one_line_with_status_2(tiny_run
     )
     size = target.stat().st_size
     os.truncate(target, size // 2)
-    result = run_module("migration.train", f"resume={run}", "train.total_frames=4096", timeout=60)
+    result = run_in_process(
+        "migration.train", f"resume={run}", "train.total_frames=4096", timeout=60
+    )
     assert result.returncode == 2, result.stderr[-2000:]
     lines = [line for line in result.stderr.splitlines() if line.startswith("error:")]
     assert len(lines) == 1 and target.name in lines[0], result.stderr[-2000:]

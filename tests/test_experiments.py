@@ -13,7 +13,7 @@ from PIL import Image
 
 from migration import build, evaluate, schema
 from migration.summarize import summarize
-from tests.conftest import ROOT, TINY_TRAIN, run_module
+from tests.conftest import ROOT, TINY_TRAIN, run_in_process
 
 schema.register()
 
@@ -98,7 +98,7 @@ def read_csv(path):
 def sweep_and_summarize(sweep_dir, *launcher):
     """Two jobs of the vary_epsilon experiment (eps 0.2 and 0.25) on a tiny budget (one
     evaluation) through ``launcher``, then the summary over them."""
-    result = run_module(
+    result = run_in_process(
         "migration.train",
         "-m",
         "+experiment=vary_epsilon",
@@ -144,7 +144,7 @@ def test_a_two_job_sweep_through_submitit_and_its_summary(tmp_path):
 
 # ----------------------------------------------------------------------- another flow
 def test_evaluation_in_another_flow_is_marked_in_its_metrics(tiny_run):
-    result = run_module("migration.evaluate", str(tiny_run), "flow.A=0.12")
+    result = run_in_process("migration.evaluate", str(tiny_run), "flow.A=0.12")
     assert result.returncode == 0, result.stderr[-3000:]
     metrics = json.loads((tiny_run / "eval-flow.A=0.12" / "metrics.json").read_text())
     assert metrics["evaluated_in"] == {"flow.A": 0.12}
@@ -193,7 +193,7 @@ def test_the_held_out_pairs_are_fixed_and_drawn_inside_their_boxes():
 
 def test_a_goal_conditioned_run_ends_with_the_pairs_evaluation(tmp_path):
     run_dir = tmp_path / "run"
-    result = run_module(
+    result = run_in_process(
         "migration.train",
         "+experiment=random_pairs",
         *TINY_TRAIN,

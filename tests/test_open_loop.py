@@ -7,7 +7,7 @@ import torch
 
 from migration.evaluate import evaluate_policy
 from migration.schedule_search import OpenLoopPolicy, SearchSettings, cross_entropy_search
-from tests.conftest import run_module
+from tests.conftest import run_in_process
 from tests.test_env import UniformFlow, make_env
 
 STILL_WATER = dict(start=(1.0, 0.5), goal=(0.5, 0.5), t_max=10.0, dt=0.1)
@@ -44,7 +44,7 @@ def test_search_refuses_an_env_of_the_wrong_size():
 
 
 def test_open_loop_command_writes_metrics_schedule_and_figures_of_a_run(carried_run):
-    result = run_module(
+    result = run_in_process(
         "migration.open_loop", str(carried_run), "--iterations", "3", "--population", "32"
     )
     assert result.returncode == 0, result.stderr[-3000:]
@@ -61,6 +61,6 @@ def test_open_loop_command_writes_metrics_schedule_and_figures_of_a_run(carried_
 
 
 def test_open_loop_command_names_a_missing_run_folder(tmp_path):
-    result = run_module("migration.open_loop", str(tmp_path / "nowhere"))
+    result = run_in_process("migration.open_loop", str(tmp_path / "nowhere"))
     assert result.returncode == 1
     assert "nowhere" in result.stderr and "Traceback" not in result.stderr

@@ -1,26 +1,26 @@
 """``python -m migration.record`` end to end."""
 
 from migration.flows.recording import metadata_path
-from tests.conftest import run_module
+from tests.conftest import run_in_process
 from tests.flows.test_recorder import TINY_OVERRIDES
 
 
 def test_record_app_writes_the_recording_then_reuses_it(tmp_path):
     args = [*TINY_OVERRIDES, f"flow.cache_dir={tmp_path / 'cache'}", "threads=1"]
-    first = run_module("migration.record", *args, f"hydra.run.dir={tmp_path / 'run1'}")
+    first = run_in_process("migration.record", *args, f"hydra.run.dir={tmp_path / 'run1'}")
     assert first.returncode == 0, first.stderr[-2000:]
     (path,) = (tmp_path / "cache").glob("rb-*.pt")
     assert metadata_path(path).is_file()
     assert str(path) in first.stdout
     mtime = path.stat().st_mtime_ns
-    second = run_module("migration.record", *args, f"hydra.run.dir={tmp_path / 'run2'}")
+    second = run_in_process("migration.record", *args, f"hydra.run.dir={tmp_path / 'run2'}")
     assert second.returncode == 0, second.stderr[-2000:]
     assert "ready in" in second.stdout
     assert path.stat().st_mtime_ns == mtime
 
 
 def test_record_app_refuses_a_bad_value_by_name(tmp_path):
-    result = run_module("migration.record", "flow.interval=-1", f"hydra.run.dir={tmp_path}")
+    result = run_in_process("migration.record", "flow.interval=-1", f"hydra.run.dir={tmp_path}")
     assert result.returncode == 2
     assert "flow.interval=-1.0 is not allowed" in result.stderr
     assert "Traceback" not in result.stderr

@@ -8,7 +8,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from migration.agents.replay import BLOCK, PrioritizedSampler, update_priorities
 from migration.checkpoint import load_buffer, save_buffer
-from tests.conftest import TINY_TRAINING, evaluation_columns, run_module
+from tests.conftest import TINY_TRAINING, evaluation_columns, run_in_process
 
 ALPHA, BETA = 0.5, 0.4
 
@@ -79,7 +79,7 @@ def test_a_prioritized_run_resumed_from_its_checkpoint_equals_the_whole_run(tiny
     # the shared tiny run is the whole run: the default config replays with priorities
     assert OmegaConf.load(tiny_run / ".hydra" / "config.yaml").agent.priority_alpha > 0
     part = tmp_path / "part"
-    result = run_module(
+    result = run_in_process(
         "migration.train",
         *TINY_TRAINING,
         "train.total_frames=2048",
@@ -87,7 +87,7 @@ def test_a_prioritized_run_resumed_from_its_checkpoint_equals_the_whole_run(tiny
         f"hydra.run.dir={part}",
     )
     assert result.returncode == 0, result.stderr[-2000:]
-    result = run_module("migration.train", f"resume={part}", "train.total_frames=3072")
+    result = run_in_process("migration.train", f"resume={part}", "train.total_frames=3072")
     assert result.returncode == 0, result.stderr[-2000:]
     assert evaluations(part) == evaluations(tiny_run)
     assert len(evaluations(tiny_run)) >= 3

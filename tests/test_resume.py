@@ -12,7 +12,7 @@ import time
 import pytest
 import torch
 
-from tests.conftest import ROOT, TINY_TRAIN, evaluation_columns, run_module
+from tests.conftest import ROOT, TINY_TRAIN, evaluation_columns, run_in_process
 
 # Longer than the shared tiny run so that a signal lands part way; checkpoints every batch.
 RUN = [
@@ -61,7 +61,7 @@ def evaluated_policies(run_dir) -> list[dict[str, str]]:
 def reference_dir(tmp_path_factory):
     """The folder of an uninterrupted run of RUN."""
     run_dir = tmp_path_factory.mktemp("whole") / "run"
-    result = run_module("migration.train", *RUN, f"hydra.run.dir={run_dir}")
+    result = run_in_process("migration.train", *RUN, f"hydra.run.dir={run_dir}")
     assert result.returncode == 0, result.stderr[-2000:]
     return run_dir
 
@@ -84,7 +84,7 @@ def test_sigint_then_resume_equals_an_uninterrupted_run(tmp_path, reference, ref
     assert stopped["frames"] < 8192, "the signal came too late to interrupt anything"
     assert not (run_dir / "eval" / "metrics.json").exists()
 
-    result = run_module("migration.train", f"resume={run_dir}")
+    result = run_in_process("migration.train", f"resume={run_dir}")
     assert result.returncode == 0, result.stderr[-2000:]
     progress, buffer_size, rows, metrics = finished(run_dir)
     ref_progress, ref_buffer_size, ref_rows, ref_metrics = reference
@@ -113,7 +113,7 @@ def test_sigkill_leaves_loadable_files_and_resume_finishes(tmp_path, reference, 
         assert rows and all(len(r) == len(rows[0]) for r in rows), name
     assert not list(run_dir.rglob("*.tmp")), "a temporary file was left as if it were real"
 
-    result = run_module("migration.train", f"resume={run_dir}")
+    result = run_in_process("migration.train", f"resume={run_dir}")
     assert result.returncode == 0, result.stderr[-2000:]
     progress, buffer_size, rows, metrics = finished(run_dir)
     ref_progress, ref_buffer_size, ref_rows, ref_metrics = reference
@@ -126,7 +126,7 @@ def test_sigkill_leaves_loadable_files_and_resume_finishes(tmp_path, reference, 
 
 def test_same_seed_gives_identical_runs(tmp_path, reference):
     run_dir = tmp_path / "again"
-    result = run_module("migration.train", *RUN, f"hydra.run.dir={run_dir}")
+    result = run_in_process("migration.train", *RUN, f"hydra.run.dir={run_dir}")
     assert result.returncode == 0, result.stderr[-2000:]
     _, _, rows, metrics = finished(run_dir)
     _, _, ref_rows, ref_metrics = reference
@@ -153,8 +153,8 @@ def test_a_crafted_pickle_checkpoint_is_refused_and_runs_nothing(tiny_run, tmp_p
         with open(fake / "checkpoints" / name, "wb") as file:
             pickle.dump({"format": "migration-checkpoint-v1", "x": Payload(marker)}, file)
 
-    evaluated = run_module("migration.evaluate", str(fake))
-    resumed = run_module("migration.train", f"resume={fake}")
+    evaluated = run_in_process("migration.evaluate", str(fake))
+    resumed = run_in_process("migration.train", f"resume={fake}")
     for result in (evaluated, resumed):
         assert result.returncode != 0
         assert "is not a migration checkpoint" in result.stderr, result.stderr[-2000:]
@@ -169,8 +169,8 @@ def test_a_file_that_is_not_a_checkpoint_is_refused(tiny_run, tmp_path):
     (fake / "checkpoints" / "best.pt").write_bytes(b"not a checkpoint at all")
     torch.save({"weights": torch.zeros(3)}, fake / "checkpoints" / "last.pt")
     for result in (
-        run_module("migration.evaluate", str(fake)),
-        run_module("migration.train", f"resume={fake}"),
+        run_in_process("migration.evaluate", str(fake)),
+        run_in_process("migration.train", f"resume={fake}"),
     ):
         assert result.returncode != 0
         assert "is not a migration checkpoint" in result.stderr, result.stderr[-2000:]
@@ -181,7 +181,7 @@ def test_resume_refuses_to_change_what_the_run_trained(tiny_run):
         ("flow.A=0.2", "flow.A"),
         ("env.observe_goal=false", "env.observe_goal"),
     ):
-        result = run_module("migration.train", f"resume={tiny_run}", override)
+        result = run_in_process("migration.train", f"resume={tiny_run}", override)
         assert result.returncode != 0
         assert field in result.stderr and "resumed run keeps its config" in result.stderr
         assert "Traceback" not in result.stderr

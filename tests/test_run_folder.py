@@ -20,7 +20,7 @@ from migration.run_folder import (
     read_evaluations,
     remove_if_unused,
 )
-from tests.conftest import ROOT, run_module
+from tests.conftest import ROOT, run_in_process
 
 # A tiny double-gyre run (8 agents, 1536 frames, 8x8 networks) written by the code before the
 # run folder had one owner and before evaluations.csv had its per-phase columns.
@@ -43,7 +43,7 @@ def test_a_run_folder_from_before_evaluates(old_run):
 
 
 def test_a_run_folder_from_before_resumes(old_run):
-    result = run_module("migration.train", f"resume={old_run}", "train.total_frames=2048")
+    result = run_in_process("migration.train", f"resume={old_run}", "train.total_frames=2048")
     assert result.returncode == 0, result.stderr[-2000:]
     last = torch.load(old_run / "checkpoints" / "last.pt", weights_only=True)
     assert last["progress"]["frames"] == 2048

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
+from tests.conftest import run_in_process
+
 REQUIRED = (
     "nusselt_hot",
     "nusselt_cold",
@@ -22,8 +22,9 @@ TINY = ["flow.ra=1e4", "flow.resolution=16", "flow.aspect_ratio=1", "flow.mach=0
 
 
 def simulate(tmp_path: Path, *overrides: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    command = [sys.executable, "-m", "migration.simulate", f"hydra.run.dir={tmp_path}", *overrides]
-    return subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    return run_in_process(
+        "migration.simulate", f"hydra.run.dir={tmp_path}", *overrides, timeout=timeout
+    )
 
 
 def test_simulate_writes_observables_and_snapshot(tmp_path):

@@ -14,7 +14,7 @@ import torch
 
 from migration.checkpoint import load_checkpoint, verify_file
 from migration.run_folder import PHASES, read_evaluations
-from tests.conftest import ROOT, TINY_TRAIN, evaluation_columns, run_module
+from tests.conftest import ROOT, TINY_TRAIN, evaluation_columns, run_in_process
 
 METRIC_KEYS = {
     "flow",
@@ -95,7 +95,7 @@ def evaluations_of(run_dir: Path) -> list[list[dict[str, str]]]:
 def tiny_run_with(run_dir: Path, override: str) -> Path:
     """The tiny run's training with one override more, into ``run_dir``, without figures (its
     rows and networks are compared with the tiny run's, not its figures)."""
-    result = run_module(
+    result = run_in_process(
         "migration.train", *TINY_TRAIN, override, "eval.figures=false", f"hydra.run.dir={run_dir}"
     )
     assert result.returncode == 0, result.stderr[-3000:]
@@ -179,21 +179,21 @@ def test_tensorboard_has_the_promised_scalars(tiny_run):
 
 def test_evaluate_command_reproduces_the_final_metrics(tiny_run):
     before = json.loads((tiny_run / "eval" / "metrics.json").read_text())
-    result = run_module("migration.evaluate", str(tiny_run))
+    result = run_in_process("migration.evaluate", str(tiny_run))
     assert result.returncode == 0, result.stderr[-2000:]
     after = json.loads((tiny_run / "eval" / "metrics.json").read_text())
     assert after == before  # deterministic policy, deterministic flow
 
 
 def test_evaluate_refuses_a_folder_that_is_no_run(tmp_path):
-    result = run_module("migration.evaluate", str(tmp_path))
+    result = run_in_process("migration.evaluate", str(tmp_path))
     assert result.returncode != 0
     assert "not a training run folder" in result.stderr
 
 
 def test_multirun_sweeps_the_flow_amplitude(tmp_path):
     sweep = tmp_path / "sweep"
-    result = run_module(
+    result = run_in_process(
         "migration.train",
         "-m",
         "flow.A=0.08,0.12",
@@ -226,7 +226,7 @@ BAD_CONFIGS = [
 @pytest.mark.parametrize("override, field", BAD_CONFIGS, ids=[o for o, _ in BAD_CONFIGS])
 def test_bad_config_fails_fast_naming_the_field(override, field, tmp_path):
     run = tmp_path / "run"
-    result = run_module(
+    result = run_in_process(
         "migration.train", *TINY_TRAIN, override, f"hydra.run.dir={run}", timeout=60
     )
     assert result.returncode != 0
@@ -301,7 +301,7 @@ def test_a_second_writer_is_refused_at_once_naming_the_first(tmp_path):
 
 def test_a_resume_into_another_output_folder_is_refused(tiny_run, tmp_path):
     elsewhere = tmp_path / "elsewhere"
-    result = run_module(
+    result = run_in_process(
         "migration.train", f"resume={tiny_run}", f"hydra.run.dir={elsewhere}", timeout=60
     )
     assert result.returncode == 2
@@ -317,7 +317,7 @@ def test_a_fresh_run_into_a_folder_holding_a_run_is_refused(tiny_run, tmp_path):
     shutil.copytree(tiny_run, run_dir)
     last = (run_dir / "checkpoints" / "last.pt").read_bytes()
     config = (run_dir / ".hydra" / "config.yaml").read_text()
-    result = run_module(
+    result = run_in_process(
         "migration.train", *TINY_TRAIN, "seed=3", f"hydra.run.dir={run_dir}", timeout=60
     )
     assert result.returncode == 2
@@ -329,7 +329,7 @@ def test_a_fresh_run_into_a_folder_holding_a_run_is_refused(tiny_run, tmp_path):
 
 def test_a_failed_job_of_a_sweep_is_recorded_and_the_sweep_goes_on(tmp_path):
     sweep = tmp_path / "sweep"
-    result = run_module(
+    result = run_in_process(
         "migration.train",
         "-m",
         "seed=-1,0",

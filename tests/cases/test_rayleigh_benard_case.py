@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from tests.conftest import TINY_TRAIN, run_module
+from tests.conftest import TINY_TRAIN, run_in_process
 
 # A coarse Ra = 1e5 cell, recorded for 20 free-fall times after 5 of spin-up: seconds to make.
 TINY_RECORDING = [
@@ -27,7 +27,7 @@ TINY_TASK = ["env.dt=0.1", "env.propel_max=0.2", "env.release_time_span=10", "ev
 def rb_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("rb")
     run_dir = root / "run"
-    result = run_module(
+    result = run_in_process(
         "migration.train",
         *TINY_TRAIN,
         *TINY_RECORDING,
@@ -53,7 +53,7 @@ def test_training_evaluates_over_held_out_release_times_and_draws_the_rb_figures
 
 
 def test_observing_temperature_in_a_flow_without_one_is_refused(tmp_path):
-    result = run_module(
+    result = run_in_process(
         "migration.train", "env.observe_temperature=true", f"hydra.run.dir={tmp_path}", timeout=60
     )
     assert result.returncode == 2
@@ -61,7 +61,7 @@ def test_observing_temperature_in_a_flow_without_one_is_refused(tmp_path):
 
 
 def test_release_times_beyond_the_recording_are_refused(tmp_path):
-    result = run_module(
+    result = run_in_process(
         "migration.train",
         *TINY_RECORDING,
         "env.release_time_span=100",
