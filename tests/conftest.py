@@ -55,6 +55,11 @@ def process_state_kept() -> Iterator[None]:
         root.setLevel(level)
 
 
+class Expired(BaseException):
+    """The alarm of :func:`run_in_process`: not an ``Exception``, so that no ``except Exception``
+    of the command (Hydra reports those as exit status 1) can take it for the command's error."""
+
+
 def run_in_process(module: str, *args: str, timeout: float = 600) -> subprocess.CompletedProcess:
     """Run the command ``python -m module args`` in this process: the module run as
     ``__main__`` with ``sys.argv`` set, as the interpreter runs it, its output captured and the
@@ -66,7 +71,7 @@ def run_in_process(module: str, *args: str, timeout: float = 600) -> subprocess.
     command = [module, *args]
 
     def expire(signum, frame):
-        raise subprocess.TimeoutExpired(command, timeout)
+        raise Expired
 
     out, err, code = io.StringIO(), io.StringIO(), 0
     with process_state_kept(), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -81,8 +86,8 @@ def run_in_process(module: str, *args: str, timeout: float = 600) -> subprocess.
             code = exit.code if isinstance(exit.code, int) else int(exit.code is not None)
             if isinstance(exit.code, str):
                 print(exit.code, file=sys.stderr)
-        except subprocess.TimeoutExpired:
-            raise
+        except Expired:
+            raise subprocess.TimeoutExpired(command, timeout) from None
         except Exception:
             traceback.print_exc()
             code = 1

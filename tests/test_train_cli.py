@@ -253,14 +253,10 @@ def test_stop_when_solved_keeps_and_evaluates_the_first_policy_that_meets_the_ba
 
 
 # ------------------------------------------------------------------- one folder, one writer
-def finish(process: subprocess.Popen) -> subprocess.CompletedProcess:
-    out, err = process.communicate(timeout=60)
-    return subprocess.CompletedProcess(process.args, process.returncode, out, err)
-
-
 def test_a_second_writer_is_refused_at_once_naming_the_first(tmp_path):
     """Two real processes: while a training holds its folder, a resume of it and an
-    evaluation into it are refused in one line naming the training's process id."""
+    evaluation into it, from the test's process, are refused in one line naming the
+    training's process id."""
     run_dir = tmp_path / "run"
     first = subprocess.Popen(
         [sys.executable, "-m", "migration.train", *TINY_TRAIN, "train.total_frames=100000",
@@ -274,15 +270,8 @@ def test_a_second_writer_is_refused_at_once_naming_the_first(tmp_path):
             assert time.monotonic() < deadline, "no checkpoint appeared"
             time.sleep(0.05)
         assert (run_dir / ".writer.pid").read_text().strip() == str(first.pid)
-        others = [  # started together, so that their imports overlap
-            subprocess.Popen(
-                [sys.executable, "-m", *command], cwd=ROOT, text=True,
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-            )  # fmt: skip
-            for command in (["migration.train", f"resume={run_dir}"],
-                            ["migration.evaluate", str(run_dir)])
-        ]  # fmt: skip
-        second, evaluation = (finish(p) for p in others)
+        second = run_in_process("migration.train", f"resume={run_dir}", timeout=60)
+        evaluation = run_in_process("migration.evaluate", str(run_dir), timeout=60)
         assert first.poll() is None, "the first training ended before the second writer came"
     finally:
         first.send_signal(signal.SIGINT)
