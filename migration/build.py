@@ -132,14 +132,12 @@ def make_networks(cfg: SACConfig, env: MigrationEnv, device: str) -> tuple[Any, 
         env.action_spec_unbatched,
         cfg.hidden_sizes,
         cfg.activation,
-        cfg.compile,
     )
     qvalue = make_qvalue(
         env.observation_size,
         env.action_spec.shape[-1],
         cfg.hidden_sizes,
         cfg.activation,
-        cfg.compile,
         cfg.critic_layer_norm,
     )
     return actor.to(device), qvalue.to(device)

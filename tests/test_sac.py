@@ -1,5 +1,7 @@
 """The SAC networks, loss and update: what the TD target bootstraps from, how an update runs."""
 
+import pickle
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -7,8 +9,8 @@ from torch import nn
 from torchrl.data import Bounded
 
 from migration.agents.sac import (
-    CompilableReLU,
     SACConfig,
+    _update_decompositions,
     learning_rate,
     make_actor,
     make_loss,
@@ -49,9 +51,8 @@ def networks(cfg: SACConfig) -> tuple:
         Bounded(-1.0, 1.0, shape=(2,)),
         cfg.hidden_sizes,
         cfg.activation,
-        cfg.compile,
     )
-    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes, cfg.activation, cfg.compile)
+    qvalue = make_qvalue(OBSERVATION_SIZE, 2, cfg.hidden_sizes, cfg.activation)
     return actor, qvalue
 
 
@@ -110,18 +111,11 @@ def test_an_update_is_deterministic_for_a_seed_and_fused_adam_computes_the_same_
     assert not torch.equal(plain, trained_parameters(fused=False, updates=0))  # they moved
 
 
-def first_update(activation: str, compile: bool, relu_class: type | None = None):
+def first_update(activation: str, compile: bool):
     """The losses, gradients ``[P]`` and TD errors ``[B]`` of one update from the same seed."""
     torch.manual_seed(0)
     cfg = SACConfig(hidden_sizes=[16], fused_adam=True, activation=activation, compile=compile)
-    actor, qvalue = networks(cfg)
-    if relu_class is not None:  # swap the networks' activation modules
-        for network in (actor, qvalue):
-            for parent in network.modules():
-                for name, child in parent.named_children():
-                    if isinstance(child, (nn.ReLU, CompilableReLU)):
-                        setattr(parent, name, relu_class())
-    loss, _ = make_loss(actor, qvalue, cfg)
+    loss, _ = make_loss(*networks(cfg), cfg)
     update = make_update(loss, make_optimizers(loss, cfg.lr, fused=True), cfg)
     batch = transitions(terminated=False, truncated=False)
     losses = torch.stack(list(update(batch).values()))
@@ -130,23 +124,25 @@ def first_update(activation: str, compile: bool, relu_class: type | None = None)
     return losses, grads, batch["td_error"]  # written into the batch, for prioritized replay
 
 
-def test_the_compilable_relu_is_nn_relu_to_the_bit_when_eager():
-    ours, theirs = first_update("relu", False, CompilableReLU), first_update("relu", False)
-    assert all(torch.equal(a, b) for a, b in zip(ours, theirs, strict=True))
+def test_the_compiled_relu_backward_reads_the_saved_output_as_eager_autograd_does():
+    """No bool mask ``output <= 0`` kept for the backward (slow to store, compiled, on the
+    CPU): the backward runs eager autograd's kernel on the float output."""
+    torch.manual_seed(0)
+    cfg = SACConfig(hidden_sizes=[16], compile=True)
+    loss, _ = make_loss(*networks(cfg), cfg)
+    update = make_update(loss, make_optimizers(loss, cfg.lr), cfg)
+    update(transitions(terminated=False, truncated=False))  # compiles
+    with torch.profiler.profile() as profile:
+        update(transitions(terminated=False, truncated=False))
+    operators = {event.key for event in profile.key_averages()}
+    assert "aten::threshold_backward" in operators
 
 
-def test_the_compilable_relu_acts_without_autograd_through_torch_relu_itself():
-    x = torch.randn(64, 16)
-
-    def operators(grad: bool) -> tuple[torch.Tensor, set[str]]:
-        with torch.set_grad_enabled(grad), torch.profiler.profile() as profile:
-            out = CompilableReLU()(x.clone().requires_grad_(grad))
-        return out.detach(), {event.key for event in profile.key_averages()}
-
-    (plain, plain_ops), (tracked, tracked_ops) = operators(False), operators(True)
-    assert torch.equal(plain, torch.relu(x)) and torch.equal(plain, tracked)
-    assert "migration::relu" in tracked_ops  # with autograd: the operator that saves its output
-    assert "migration::relu" not in plain_ops and "aten::relu" in plain_ops
+def test_the_compiled_updates_decompositions_pickle_for_inductors_graph_cache():
+    table = _update_decompositions()
+    assert torch.ops.aten.threshold_backward.default not in table
+    assert len(table) > 100  # the rest of Inductor's table
+    assert pickle.loads(pickle.dumps(table)) == table
 
 
 def test_a_compiled_update_is_not_traced_again_after_a_checkpoints_state_dict():

@@ -13,6 +13,8 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torch._inductor import config as inductor_config
+from torch._inductor.compile_fx import compile_fx
+from torch._inductor.decomposition import select_decomp_table
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
@@ -20,81 +22,8 @@ from torchrl.objectives import SACLoss, SoftUpdate
 
 from migration.checks import require
 
-
-# CompilableReLU's two operators: ReLU, whose autograd saves its output, and the backward that
-# reads it; each with a vmap rule (SACLoss runs the twin critics under vmap).
-@torch.library.custom_op("migration::relu", mutates_args=())
-def _relu(x: torch.Tensor) -> torch.Tensor:
-    return torch.relu(x)
-
-
-@torch.library.custom_op("migration::relu_backward", mutates_args=())
-def _relu_backward(grad: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
-    return torch.ops.aten.threshold_backward(grad, out, 0)  # autograd's own ReLU backward
-
-
-@_relu.register_fake
-def _(x):
-    return torch.empty_like(x)
-
-
-@_relu_backward.register_fake
-def _(grad, out):
-    return torch.empty_like(grad)
-
-
-def _save_output(ctx, inputs, output) -> None:
-    ctx.save_for_backward(output)
-
-
-def _backward(ctx, grad: torch.Tensor) -> torch.Tensor:
-    (out,) = ctx.saved_tensors
-    return _relu_backward(grad, out)
-
-
-def _vmap_relu(info, in_dims, x):
-    return _relu(x), in_dims[0]
-
-
-def _vmap_relu_backward(info, in_dims, grad, out):
-    def batched(tensor: torch.Tensor, dim: int | None) -> torch.Tensor:
-        if dim is None:
-            return tensor.expand(info.batch_size, *tensor.shape)
-        return tensor.movedim(dim, 0)
-
-    if in_dims == (None, None):
-        return _relu_backward(grad, out), None
-    return _relu_backward(batched(grad, in_dims[0]), batched(out, in_dims[1])), 0
-
-
-_relu.register_autograd(_backward, setup_context=_save_output)
-_relu.register_vmap(_vmap_relu)
-_relu_backward.register_vmap(_vmap_relu_backward)
-
-
-class CompilableReLU(nn.Module):
-    """``nn.ReLU`` whose backward reads the saved output, in two operators that Inductor does
-    not see into: the kernels and numbers of ``nn.ReLU``, but a compiled update keeps the float
-    output for the backward where it would keep a bool mask, whose compiled store is slow on
-    the CPU (docs/benchmarks.md). Eager, the two operators' dispatch costs more than
-    ``nn.ReLU`` (about 0.1 ms a call), so the networks use it only under ``SACConfig.compile``,
-    and without autograd (acting in the collector and in evaluations) it is ``torch.relu``
-    itself, the kernel ``migration::relu`` runs: the same numbers, with nothing to save."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if torch.is_grad_enabled() or torch.compiler.is_compiling():
-            return _relu(x)  # compiled graphs keep the operator whether or not grad is on
-        return torch.relu(x)
-
-
 # The hidden layers' nonlinearity by name (SACConfig.activation).
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "silu": nn.SiLU, "elu": nn.ELU}
-
-
-def activation_class(name: str, compiled: bool = False) -> type[nn.Module]:
-    """The module of ``ACTIVATIONS[name]``, or its compilable form for a compiled update (the
-    same function and parameters: a policy trained either way loads into the other)."""
-    return CompilableReLU if name == "relu" and compiled else ACTIVATIONS[name]
 
 
 @dataclass
@@ -103,7 +32,7 @@ class SACConfig:
 
     name: str = "sac"
     hidden_sizes: list[int] = field(default_factory=lambda: [256, 256])  # MLP, actor and Q
-    # The hidden layers' nonlinearity (ACTIVATIONS); under `compile`, ReLU is CompilableReLU.
+    # The hidden layers' nonlinearity (ACTIVATIONS).
     activation: str = "relu"
     lr: float = 3e-4  # Adam, actor, critics and alpha
     lr_final: float | None = None  # if set, lr falls to this along a cosine over train.total_frames
@@ -202,7 +131,6 @@ def make_actor(
     action_spec: TensorSpec,
     hidden_sizes: list[int],
     activation: str = "relu",
-    compiled: bool = False,
 ):
     """Policy ``observation [N, D] -> action [N, A]`` in [-1, 1] through a tanh-Gaussian.
 
@@ -210,7 +138,7 @@ def make_actor(
     """
     action_size = action_spec.shape[-1]
     net = nn.Sequential(
-        _mlp(observation_size, 2 * action_size, hidden_sizes, activation, compiled),
+        _mlp(observation_size, 2 * action_size, hidden_sizes, activation),
         NormalParamExtractor(scale_mapping="biased_softplus_1.0", scale_lb=1e-4),
     )
     module = TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"])
@@ -278,12 +206,11 @@ def make_qvalue(
     action_size: int,
     hidden_sizes: list[int],
     activation: str = "relu",
-    compiled: bool = False,
     layer_norm: bool = False,
 ):
     """Critic ``(observation [N, D], action [N, A]) -> state_action_value [N, 1]``, with a
     LayerNorm after each hidden Linear if ``layer_norm``."""
-    net = _mlp(observation_size + action_size, 1, hidden_sizes, activation, compiled, layer_norm)
+    net = _mlp(observation_size + action_size, 1, hidden_sizes, activation, layer_norm)
     return ValueOperator(net, in_keys=["action", "observation"])
 
 
@@ -292,7 +219,6 @@ def _mlp(
     out_features: int,
     hidden_sizes: list[int],
     activation: str,
-    compiled: bool,
     layer_norm: bool = False,
 ) -> MLP:
     """The actor's and the critics' network: ``hidden_sizes`` layers of ``activation``, each
@@ -306,7 +232,7 @@ def _mlp(
         in_features=in_features,
         out_features=out_features,
         num_cells=list(hidden_sizes),
-        activation_class=activation_class(activation, compiled),
+        activation_class=ACTIVATIONS[activation],
         **norm,
     )
 
@@ -410,26 +336,54 @@ def make_update(
 
 
 def _compiled_total_loss(loss: SACLoss):
-    """``batch -> (total loss, logged values)`` under ``torch.compile``.
+    """``batch -> (total loss, logged values)`` under ``torch.compile`` (:func:`update_backend`).
 
-    The policy's noise is drawn from torch's own generator (``fallback_random``), as in the
-    eager update, so that ``seed`` decides it and a compiled update's losses and gradients are
-    the eager update's up to float rounding. (AOTAutograd's ``aggressive_recomputation``, which
-    would spare ReLU's bool masks, also recomputes those draws in the backward: the actor's
-    gradients then come from other noise than its loss; :class:`CompilableReLU` spares them.)
     Unlike the eager update's, the compiled update's rounding depends on the thread count
     (2x256 parameters 8e-5 apart after 30 updates on one and on two threads, eager ones equal),
     so a compiled training takes another path with each ``train.threads``.
     """
 
-    @torch.compile(dynamic=False)
+    @torch.compile(dynamic=False, backend=update_backend)
     def total_loss(batch: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
         out = loss(batch)
         total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
         return total, out.select(*LOGGED_KEYS).detach()
 
-    def drawing_from_torch(batch: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
-        with inductor_config.patch(fallback_random=True):
-            return total_loss(batch)
+    return total_loss
 
-    return drawing_from_torch
+
+def update_backend(graph: torch.fx.GraphModule, example_inputs: list) -> Callable:
+    """Inductor, the ``torch.compile`` backend, with two changes for the SAC update.
+
+    - The policy's noise is drawn from torch's own generator (``fallback_random``), as in the
+      eager update, so that ``seed`` decides it and a compiled update's losses and gradients
+      are the eager update's up to float rounding.
+    - ReLU's backward stays ``threshold_backward(grad, output)``, the kernel eager autograd
+      runs, instead of its decomposition ``where(output <= 0, 0, grad)``. Decomposed, the
+      partitioner keeps the bool mask ``output <= 0`` for the backward, and Inductor's store of
+      a bool tensor is slow on the CPU (docs/benchmarks.md); kept, it reads the float output,
+      which the next Linear's backward keeps anyway. The forward ReLU is still fused.
+      (AOTAutograd's ``aggressive_recomputation`` would spare the masks too, but it recomputes
+      the policy's random draws in the backward: the actor's gradients would come from other
+      noise than its loss.)
+    """
+    with inductor_config.patch(fallback_random=True):
+        return compile_fx(graph, example_inputs, decompositions=_update_decompositions())
+
+
+class _Decompositions(dict):
+    """A table of decompositions that pickles as the call that builds it, so that Inductor's
+    graph cache, which keys on the pickled table, can hold the update's compiled code (some of
+    the table's functions are C++ functions, which do not pickle: Inductor would compile the
+    update anew in every process, 4-7 s more)."""
+
+    def __reduce__(self):
+        return _update_decompositions, ()
+
+
+def _update_decompositions() -> _Decompositions:
+    """Inductor's decompositions under ``fallback_random``, less ReLU's backward's."""
+    with inductor_config.patch(fallback_random=True):  # the table depends on it
+        table = _Decompositions(select_decomp_table())
+    table.pop(torch.ops.aten.threshold_backward.default, None)
+    return table

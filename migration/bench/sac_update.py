@@ -18,8 +18,7 @@ The limit of each figure is the update rate the same run's matrix products alone
 the measured rate of ``torch.mm`` at the update's widest product, ``[batch, w] @ [w, w]``, in
 FLOP/s, over the FLOP count of one update's products (as the profiler counts them).
 Each mode is measured with every hidden-layer activation asked for (``--activations``,
-``agent.activation``): ReLU's backward keeps bool masks, which the compiled update stores
-slowly on the CPU, so the compiled figures depend on it.
+``agent.activation``).
 Records: ``sac/<mode>/2x<w>/<activation>/batch=<b>/threads=<t>`` in updates/s.
 
 Beside the updates, the draw of each update's batch from the replay buffer, filled with
@@ -95,8 +94,8 @@ def make_mode(
         compile=mode == "compiled",
     )
     action_spec = Bounded(-1.0, 1.0, shape=(ACTION_SIZE,))
-    actor = make_actor(OBSERVATION_SIZE, action_spec, cfg.hidden_sizes, activation, cfg.compile)
-    qvalue = make_qvalue(OBSERVATION_SIZE, ACTION_SIZE, cfg.hidden_sizes, activation, cfg.compile)
+    actor = make_actor(OBSERVATION_SIZE, action_spec, cfg.hidden_sizes, activation)
+    qvalue = make_qvalue(OBSERVATION_SIZE, ACTION_SIZE, cfg.hidden_sizes, activation)
     loss, target_updater = make_loss(actor, qvalue, cfg)
     update = make_update(loss, make_optimizers(loss, cfg.lr, fused=cfg.fused_adam), cfg)
 
