@@ -11,8 +11,9 @@ Modes:
 * ``fused``: the same with Adam's fused kernel (``agent.fused_adam``);
 * ``bf16``: ``fused`` under ``torch.autocast("cpu", torch.bfloat16)`` (matrix products in
   bfloat16; measured for reference, not offered as an option: see docs/benchmarks.md);
-* ``compiled``: ``fused`` with the loss and its backward under ``torch.compile``
-  (``agent.compile``); its compile time is reported as ``sac/compile_s/...``.
+* ``compiled``: ``eager`` with the loss and its backward under ``torch.compile``
+  (``agent.compile``, the training's default update); its compile time is reported as
+  ``sac/compile_s/...``.
 
 The limit of each figure is the update rate the same run's matrix products alone would allow:
 the measured rate of ``torch.mm`` at the update's widest product, ``[batch, w] @ [w, w]``, in
@@ -90,7 +91,7 @@ def make_mode(
         lr=1e-3,
         tau=0.05,
         alpha_init=0.005,
-        fused_adam=mode != "eager",
+        fused_adam=mode in ("fused", "bf16"),
         compile=mode == "compiled",
     )
     action_spec = Bounded(-1.0, 1.0, shape=(ACTION_SIZE,))
