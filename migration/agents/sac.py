@@ -13,8 +13,6 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
 from torch._inductor import config as inductor_config
-from torch._inductor.compile_fx import compile_fx
-from torch._inductor.decomposition import select_decomp_table
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
@@ -367,6 +365,8 @@ def update_backend(graph: torch.fx.GraphModule, example_inputs: list) -> Callabl
       the policy's random draws in the backward: the actor's gradients would come from other
       noise than its loss.)
     """
+    from torch._inductor.compile_fx import compile_fx  # 1.8 s to import: only to compile
+
     with inductor_config.patch(fallback_random=True):
         return compile_fx(graph, example_inputs, decompositions=_update_decompositions())
 
@@ -383,6 +383,8 @@ class _Decompositions(dict):
 
 def _update_decompositions() -> _Decompositions:
     """Inductor's decompositions under ``fallback_random``, less ReLU's backward's."""
+    from torch._inductor.decomposition import select_decomp_table
+
     with inductor_config.patch(fallback_random=True):  # the table depends on it
         table = _Decompositions(select_decomp_table())
     table.pop(torch.ops.aten.threshold_backward.default, None)
