@@ -10,6 +10,7 @@ from torchrl.data import Bounded
 
 from migration.agents.sac import (
     SACConfig,
+    _inductor_decompositions,
     _update_decompositions,
     learning_rate,
     make_actor,
@@ -143,6 +144,8 @@ def test_the_compiled_updates_decompositions_pickle_for_inductors_graph_cache():
     assert torch.ops.aten.threshold_backward.default not in table
     assert len(table) > 100  # the rest of Inductor's table
     assert pickle.loads(pickle.dumps(table)) == table
+    # the cache key names the operators decomposed: Inductor's whole table keys other code
+    assert pickle.dumps(_inductor_decompositions()) != pickle.dumps(table)
 
 
 def test_a_compiled_update_is_not_traced_again_after_a_checkpoints_state_dict():

@@ -372,20 +372,33 @@ def update_backend(graph: torch.fx.GraphModule, example_inputs: list) -> Callabl
 
 
 class _Decompositions(dict):
-    """A table of decompositions that pickles as the call that builds it, so that Inductor's
-    graph cache, which keys on the pickled table, can hold the update's compiled code (some of
-    the table's functions are C++ functions, which do not pickle: Inductor would compile the
-    update anew in every process, 4-7 s more)."""
+    """Decompositions by operator, which pickle as the names of their operators.
+
+    Inductor's graph cache keys on the pickled table, and some of its functions are C++
+    functions, which do not pickle: without this, Inductor would compile the update anew in
+    every process (4-7 s more). The names say which operators are decomposed, so that another
+    table keys other code; torch's version, also in the key, says how.
+    """
 
     def __reduce__(self):
-        return _update_decompositions, ()
+        return _inductor_decompositions, (tuple(sorted(str(op) for op in self)),)
+
+
+def _inductor_decompositions(names: tuple[str, ...] | None = None) -> _Decompositions:
+    """Inductor's decompositions under ``fallback_random``: of the operators ``names``, else
+    all of them."""
+    from torch._inductor.decomposition import select_decomp_table
+
+    with inductor_config.patch(fallback_random=True):  # the table depends on it
+        table = select_decomp_table()
+    wanted = None if names is None else set(names)
+    return _Decompositions(
+        {op: f for op, f in table.items() if wanted is None or str(op) in wanted}
+    )
 
 
 def _update_decompositions() -> _Decompositions:
     """Inductor's decompositions under ``fallback_random``, less ReLU's backward's."""
-    from torch._inductor.decomposition import select_decomp_table
-
-    with inductor_config.patch(fallback_random=True):  # the table depends on it
-        table = _Decompositions(select_decomp_table())
+    table = _inductor_decompositions()
     table.pop(torch.ops.aten.threshold_backward.default, None)
     return table
