@@ -125,14 +125,20 @@ def first_update(activation: str, compile: bool):
     return losses, grads, batch["td_error"]  # written into the batch, for prioritized replay
 
 
-def test_the_compiled_relu_backward_reads_the_saved_output_as_eager_autograd_does():
-    """No bool mask ``output <= 0`` kept for the backward (slow to store, compiled, on the
-    CPU): the backward runs eager autograd's kernel on the float output."""
+def compiled_update() -> tuple:
+    """A compiled update of a small agent, called once (so compiled), and its loss."""
     torch.manual_seed(0)
     cfg = SACConfig(hidden_sizes=[16], compile=True)
     loss, _ = make_loss(*networks(cfg), cfg)
     update = make_update(loss, make_optimizers(loss, cfg.lr), cfg)
-    update(transitions(terminated=False, truncated=False))  # compiles
+    update(transitions(terminated=False, truncated=False))
+    return loss, update
+
+
+def test_the_compiled_relu_backward_reads_the_saved_output_as_eager_autograd_does():
+    """No bool mask ``output <= 0`` kept for the backward (slow to store, compiled, on the
+    CPU): the backward runs eager autograd's kernel on the float output."""
+    _, update = compiled_update()
     with torch.profiler.profile() as profile:
         update(transitions(terminated=False, truncated=False))
     operators = {event.key for event in profile.key_averages()}
@@ -151,11 +157,7 @@ def test_the_compiled_updates_decompositions_pickle_for_inductors_graph_cache():
 def test_a_compiled_update_is_not_traced_again_after_a_checkpoints_state_dict():
     """SACLoss registers its target entropy lazily; the state_dict a checkpoint takes must not
     change the module under the compiled update (a second trace: seconds of every training)."""
-    torch.manual_seed(0)
-    cfg = SACConfig(hidden_sizes=[16], compile=True)
-    loss, _ = make_loss(*networks(cfg), cfg)
-    update = make_update(loss, make_optimizers(loss, cfg.lr), cfg)
-    update(transitions(terminated=False, truncated=False))
+    loss, update = compiled_update()
     loss.state_dict()
     with torch._dynamo.config.patch(error_on_recompile=True):
         update(transitions(terminated=False, truncated=False))

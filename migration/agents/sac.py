@@ -391,10 +391,10 @@ def _inductor_decompositions(names: tuple[str, ...] | None = None) -> _Decomposi
 
     with inductor_config.patch(fallback_random=True):  # the table depends on it
         table = select_decomp_table()
-    wanted = None if names is None else set(names)
-    return _Decompositions(
-        {op: f for op, f in table.items() if wanted is None or str(op) in wanted}
-    )
+    if names is not None:
+        wanted = set(names)
+        table = {op: f for op, f in table.items() if str(op) in wanted}
+    return _Decompositions(table)
 
 
 def _update_decompositions() -> _Decompositions:
