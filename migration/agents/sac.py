@@ -315,7 +315,8 @@ def make_update(
     Returns the detached losses, ``alpha`` and ``entropy`` (scalars). The target networks are
     not moved: the caller steps its ``SoftUpdate`` after each update. With ``cfg.compile`` the
     loss and its backward run as ``torch.compile``d graphs (compiled on the first call, tens of
-    seconds); the optimiser steps stay eager (fused Adam is one kernel per parameter already).
+    seconds); the optimiser steps stay eager (compiled, Adam's steps round differently and were
+    no faster: docs/benchmarks.md).
     """
     if not cfg.compile:
         return functools.partial(sac_update, loss, optimizers)
