@@ -4,9 +4,11 @@ import io
 import logging
 import os
 import runpy
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import traceback
 import warnings
 from collections.abc import Iterator
@@ -26,6 +28,15 @@ def pytest_configure(config):
     parallel region then waits for a thread the other worker's process holds)."""
     os.environ["OMP_NUM_THREADS"] = "1"
     torch.set_num_threads(1)
+    # compiled updates are traced anew in each run of the suite, not loaded from the user's
+    # cache (migration.agents.compile_cache), into a folder removed at the end
+    os.environ["MIGRATION_COMPILE_CACHE"] = tempfile.mkdtemp(prefix="migration-compile-cache-")
+
+
+def pytest_unconfigure(config):
+    cache = os.environ.pop("MIGRATION_COMPILE_CACHE", None)
+    if cache:
+        shutil.rmtree(cache, ignore_errors=True)
 
 
 # A training run small enough for the suite: short episodes, tiny networks, a few updates.

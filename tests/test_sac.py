@@ -1,6 +1,7 @@
 """The SAC networks, loss and update: what the TD target bootstraps from, how an update runs."""
 
 import pickle
+import warnings
 
 import pytest
 import torch
@@ -8,6 +9,7 @@ from tensordict import TensorDict
 from torch import nn
 from torchrl.data import Bounded
 
+from migration.agents import compile_cache
 from migration.agents.sac import (
     SACConfig,
     _inductor_decompositions,
@@ -172,6 +174,65 @@ def test_the_compiled_update_computes_the_eager_losses_and_gradients(activation)
     assert torch.allclose(eager_grads, grads, rtol=1e-4, atol=1e-6)
     assert grads.abs().max() > 1e-3
     assert td_error.shape == (BATCH,) and torch.allclose(eager_td_error, td_error, rtol=1e-5)
+
+
+def test_a_compiled_update_is_loaded_from_the_cache_and_computes_what_its_trace_computed(
+    tmp_path, monkeypatch
+):
+    monkeypatch.setenv("MIGRATION_COMPILE_CACHE", str(tmp_path))
+    traced = first_update("relu", compile=True)
+    assert len(list(tmp_path.glob("*.bin"))) == 1
+
+    def no_trace(*args, **kwargs):
+        raise AssertionError("traced again")
+
+    monkeypatch.setattr(compile_cache.torch, "compile", no_trace)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a cached compile it could not use would warn
+        loaded = first_update("relu", compile=True)
+    for got, expected in zip(loaded, traced, strict=True):  # losses, gradients, TD errors
+        assert torch.equal(got, expected)
+
+
+def loss_and_batch(seed: int = 0, **config) -> tuple:
+    torch.manual_seed(seed)
+    cfg = SACConfig(**{"hidden_sizes": [16], **config})
+    return make_loss(*networks(cfg), cfg)[0], transitions(terminated=False, truncated=False)
+
+
+def test_the_cache_key_names_the_modules_structure_not_its_parameters_values():
+    def key(seed: int = 0, **config) -> str:
+        loss, batch = loss_and_batch(seed, **config)
+        return compile_cache.cache_key(make_update, loss, batch)
+
+    assert key(seed=0) == key(seed=1)
+    others = [
+        key(activation="silu"),
+        key(hidden_sizes=[32]),
+        key(hidden_sizes=[16, 16]),
+        key(loss_function="smooth_l1"),
+    ]
+    assert len({key(), *others}) == 5
+
+
+@pytest.mark.parametrize("stale", ["garbage", "another module's compile"])
+def test_a_cached_compile_that_does_not_fit_is_compiled_anew_with_a_warning(
+    stale, tmp_path, monkeypatch
+):
+    monkeypatch.setenv("MIGRATION_COMPILE_CACHE", str(tmp_path))
+    traced = first_update("relu", compile=True)
+    (relu_file,) = tmp_path.glob("*.bin")
+    if stale == "garbage":
+        relu_file.write_bytes(b"not a compiled function")
+    else:  # the SiLU networks' compile under the ReLU networks' key: the eager check finds it
+        first_update("silu", compile=True)
+        (silu_file,) = set(tmp_path.glob("*.bin")) - {relu_file}
+        silu_file.replace(relu_file)
+    with pytest.warns(UserWarning, match="is not usable .*; compiling anew"):
+        again = first_update("relu", compile=True)
+    for got, expected in zip(again, traced, strict=True):
+        assert torch.allclose(got, expected, rtol=1e-5, atol=1e-7)
+    assert len(list(tmp_path.glob("*.bin"))) == 1  # the fitting compile, written over it
 
 
 def test_critic_layer_norm_normalises_each_hidden_layer_of_the_critics_alone():

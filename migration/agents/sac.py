@@ -18,6 +18,7 @@ from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate
 
+from migration.agents.compile_cache import compile_batch_function
 from migration.checks import require
 
 # The hidden layers' nonlinearity by name (SACConfig.activation).
@@ -314,9 +315,9 @@ def make_update(
 
     Returns the detached losses, ``alpha`` and ``entropy`` (scalars). The target networks are
     not moved: the caller steps its ``SoftUpdate`` after each update. With ``cfg.compile`` the
-    loss and its backward run as ``torch.compile``d graphs (compiled on the first call, tens of
-    seconds); the optimiser steps stay eager (compiled, Adam's steps round differently and were
-    no faster: docs/benchmarks.md).
+    loss and its backward run as ``torch.compile``d graphs (compiled on the first call, 10-15 s,
+    or loaded from an earlier compile, about 1.5 s); the optimiser steps stay eager (compiled,
+    Adam's steps round differently and were no faster: docs/benchmarks.md).
     """
     if not cfg.compile:
         return functools.partial(sac_update, loss, optimizers)
@@ -334,21 +335,21 @@ def make_update(
     return update
 
 
-def _compiled_total_loss(loss: SACLoss):
-    """``batch -> (total loss, logged values)`` under ``torch.compile`` (:func:`update_backend`).
+def _compiled_total_loss(loss: SACLoss) -> Callable[[TensorDictBase], tuple]:
+    """``batch -> (total loss, logged values)`` compiled by :func:`update_backend`, traced once
+    per machine and then loaded from disk (:mod:`migration.agents.compile_cache`).
 
     Unlike the eager update's, the compiled update's rounding depends on the thread count
     (2x256 parameters 8e-5 apart after 30 updates on one and on two threads, eager ones equal),
     so a compiled training takes another path with each ``train.threads``.
     """
 
-    @torch.compile(dynamic=False, backend=update_backend)
     def total_loss(batch: TensorDictBase) -> tuple[torch.Tensor, TensorDictBase]:
         out = loss(batch)
         total = out["loss_actor"] + out["loss_qvalue"] + out["loss_alpha"]
         return total, out.select(*LOGGED_KEYS).detach()
 
-    return total_loss
+    return compile_batch_function(total_loss, loss, update_backend, name="loss")
 
 
 def update_backend(graph: torch.fx.GraphModule, example_inputs: list) -> Callable:
