@@ -2,7 +2,9 @@
 
 import json
 import math
+import tempfile
 
+from migration.bench.time_to_solved import TINY_TRAINING, warm_up
 from tests.conftest import run_in_process
 
 SUITES = ("env", "lbm", "sac", "train")
@@ -29,3 +31,14 @@ def test_every_suite_writes_a_list_of_records_in_its_quick_form(tmp_path):
         assert len(names) == len(set(names)), f"{suite}: names repeat"
     env_names = {record["name"] for record in json.loads((tmp_path / "env.json").read_text())}
     assert {"env/raw_kernel/N=64", "env/rollout/N=64", "env/collector/N=64"} <= env_names
+
+
+def test_the_time_to_solved_warm_up_leaves_the_compiled_update_in_the_cache_and_no_folder(
+    tmp_path, monkeypatch
+):
+    monkeypatch.setenv("MIGRATION_COMPILE_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # the warm-up's run folder
+    overrides = [*TINY_TRAINING, "agent.compile=true"]
+    assert warm_up(overrides, budget=300) > 0
+    assert len(list((tmp_path / "cache").glob("*.bin"))) == 1
+    assert [p.name for p in tmp_path.iterdir()] == ["cache"]  # the run folder removed

@@ -1,12 +1,12 @@
 """Wall-clock time until the default double-gyre agent meets the bar, over seeds.
 
 ``python -m migration.bench train [--seeds 0-4] [--json FILE] [--budget SECONDS] [--quick]
-[train overrides ...]`` runs ``python -m migration.train`` with its defaults (plus any overrides
-and ``seed=<s>``) once per seed, one after the other, each in a fresh run folder, and reports
-for each seed the time from launching the command to the first evaluation of the deterministic
-policy from the paper's start that meets ``solved`` (success, energy ratio, angle correlation,
-arrival time), with the frames and updates at that evaluation; and over the seeds the median,
-min and max of those times, frames and updates, and how many seeds met the bar.
+[--cold] [train overrides ...]`` runs ``python -m migration.train`` with its defaults (plus any
+overrides and ``seed=<s>``) once per seed, one after the other, each in a fresh run folder, and
+reports for each seed the time from launching the command to the first evaluation of the
+deterministic policy from the paper's start that meets ``solved`` (success, energy ratio, angle
+correlation, arrival time), with the frames and updates at that evaluation; and over the seeds
+the median, min and max of those times, frames and updates, and how many seeds met the bar.
 
 A seed that does not meet the bar within ``train.total_frames`` (or ``--budget``) counts as
 never: its time is null, and the median and max over the seeds are null once half of them
@@ -14,12 +14,18 @@ never: its time is null, and the median and max over the seeds are null once hal
 cumulative per-phase wall-clock columns (``collect_s``, ``update_s``, ``eval_s``,
 ``checkpoint_s``, ``log_s``, which add up to the loop's ``wall_time``), each seed's time is
 split into them, plus ``startup_s`` (launch to the loop's start: imports, setup).
+
+Before the seeds, a warm-up training of one batch (``train/warmup_s``) puts the compiled update
+of the seeds' config into the compile cache, so that every seed loads it as every training
+after the first on a machine does; the first training with a config on a machine takes about
+20 s more (``--cold`` measures it: no warm-up).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import shutil
 import statistics
 import subprocess
 import sys
@@ -95,6 +101,31 @@ def train_one(seed: int, overrides: list[str], budget: float) -> dict[str, Any]:
     }
 
 
+def warm_up(overrides: list[str], budget: float) -> float:
+    """Seconds of one short training with the seeds' config, so that its compiled update is in
+    the compile cache (:mod:`migration.agents.compile_cache`) before the first timed seed, as it
+    is for every training after the first on a machine: one collector batch and its updates, no
+    figures."""
+    run_dir = Path(tempfile.mkdtemp(prefix="bench-train-warmup-"))
+    command = [
+        sys.executable,
+        "-m",
+        "migration.train",
+        *overrides,
+        "train.init_random_frames=0",
+        "train.total_frames=1",  # one collector batch, and its updates
+        "eval.figures=false",
+        f"hydra.run.dir={run_dir}",
+    ]
+    print("warming the compile cache:", " ".join(command), flush=True)
+    launched = time.time()
+    try:
+        subprocess.run(command, check=True, timeout=budget, stdout=subprocess.DEVNULL)
+    finally:
+        shutil.rmtree(run_dir, ignore_errors=True)
+    return time.time() - launched
+
+
 def seed_records(result: dict[str, Any]) -> list[Record]:
     """Records of one seed: time, frames, updates, metrics and the split of its wall-clock."""
     row, tag = result["row"], f"train/seed={result['seed']}"
@@ -153,11 +184,18 @@ def main(argv: list[str] | None = None) -> None:
         "--budget", type=positive_seconds, default=1800, help="give up a seed after s"
     )
     parser.add_argument("--quick", action="store_true", help="a tiny training per seed")
+    parser.add_argument(
+        "--cold",
+        action="store_true",
+        help="no warm-up: the first seed compiles its update if the compile cache lacks it",
+    )
     parser.add_argument("overrides", nargs="*", help="Hydra overrides for migration.train")
     args = parser.parse_args(argv)
     overrides = [*QUICK_OVERRIDES, *args.overrides] if args.quick else args.overrides
     results = []
     records: list[Record] = []
+    if not (args.cold or args.quick):  # --quick: an eager update, nothing to compile
+        records.append(Record("train/warmup_s", warm_up(overrides, args.budget), "s"))
     for seed in parse_seeds(args.seeds):
         results.append(train_one(seed, overrides, args.budget))
         records += seed_records(results[-1])
