@@ -20,6 +20,7 @@ from migration.agents.sac import (
     make_optimizers,
     make_qvalue,
     make_update,
+    update_backend,
 )
 
 OBSERVATION_SIZE, BATCH = 7, 32
@@ -114,6 +115,26 @@ def test_an_update_is_deterministic_for_a_seed_and_fused_adam_computes_the_same_
     assert not torch.equal(plain, trained_parameters(fused=False, updates=0))  # they moved
 
 
+def test_adams_steps_over_all_parameters_at_once_are_those_one_parameter_at_a_time():
+    def trained(one_at_a_time: bool) -> torch.Tensor:
+        torch.manual_seed(0)
+        cfg = SACConfig(hidden_sizes=[16])
+        loss, _ = make_loss(*networks(cfg), cfg)
+        optimizers = make_optimizers(loss, cfg.lr)
+        if one_at_a_time:  # torch's default on the CPU
+            for optimizer in optimizers.values():
+                optimizer.param_groups[0]["foreach"] = None
+        update = make_update(loss, optimizers, cfg)
+        for _ in range(5):
+            update(transitions(terminated=False, truncated=False))
+        return torch.cat([p.detach().flatten() for p in loss.parameters()])
+
+    assert all(
+        o.param_groups[0]["foreach"] for o in make_optimizers(*loss_and_batch()[:1], 1e-3).values()
+    )
+    assert torch.equal(trained(one_at_a_time=False), trained(one_at_a_time=True))
+
+
 def first_update(activation: str, compile: bool):
     """The losses, gradients ``[P]`` and TD errors ``[B]`` of one update from the same seed."""
     torch.manual_seed(0)
@@ -203,7 +224,7 @@ def loss_and_batch(seed: int = 0, **config) -> tuple:
 def test_the_cache_key_names_the_modules_structure_not_its_parameters_values():
     def key(seed: int = 0, **config) -> str:
         loss, batch = loss_and_batch(seed, **config)
-        return compile_cache.cache_key(make_update, loss, batch)
+        return compile_cache.cache_key(make_update, loss, batch, update_backend)
 
     assert key(seed=0) == key(seed=1)
     others = [

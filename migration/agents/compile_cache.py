@@ -9,12 +9,20 @@ torch's global state, and saves the result in :func:`cache_dir`. A later process
 module, batch layout, code and software loads it in about 1.5 s.
 
 Dropping the guards on the module is safe because the compiled function belongs to one module
-for its whole life, and a saved one is loaded only where its key matches
-(:func:`cache_key`: every parameter's and buffer's name, shape and dtype, every submodule's
-plain attributes, the batch's keys, shapes and dtypes, the thread count and CPU capability
-Inductor generated its kernels for, and the versions of Python, torch, TorchRL and tensordict),
-every source file it traced is unchanged, and its first call computes what the eager function
-computes on the same batch and random draws. Any failure there compiles anew, with a warning.
+for its whole life, and a saved one is loaded only where
+
+- its key matches (:func:`cache_key`): the modules of the function and of its backend, every
+  parameter's and buffer's name, shape and dtype, every reachable module's class and plain
+  attributes, the batch's keys, shapes and dtypes, the thread count and CPU capability
+  Inductor generated its kernels for, and the versions of Python, torch, TorchRL and
+  tensordict;
+- every source file it traced hashes as when it was traced;
+- its first call computes what the eager function computes on the same batch and random
+  draws.
+
+Any failure there compiles anew, with a warning. A function Dynamo cannot compile ahead (not one
+graph) is compiled on its first call instead, with all its guards, and a cache that cannot be
+written leaves the process its compile.
 """
 
 from __future__ import annotations
@@ -86,7 +94,7 @@ def compile_batch_function(
 
 
 def _load_or_compile(function, module, backend, name, batch):
-    path = cache_dir() / f"{cache_key(function, module, batch)}.bin"
+    path = cache_dir() / f"{cache_key(function, module, batch, backend)}.bin"
     if path.exists():
         try:
             loaded = _load(path, function, module, name)
@@ -113,7 +121,9 @@ def _load_or_compile(function, module, backend, name, batch):
     return compiled
 
 
-def cache_key(function: Callable, module: nn.Module, batch: TensorDictBase) -> str:
+def cache_key(
+    function: Callable, module: nn.Module, batch: TensorDictBase, backend: Callable
+) -> str:
     """A hash of what the compiled ``function`` of ``module`` and a batch like ``batch`` is
     specialised on (module docstring); the traced sources are checked on loading."""
     parts: list[Any] = [
@@ -123,9 +133,8 @@ def cache_key(function: Callable, module: nn.Module, batch: TensorDictBase) -> s
         tensordict.__version__,
         torch.get_num_threads(),
         torch.backends.cpu.get_cpu_capability(),
-        function.__module__,
-        function.__qualname__,
-        inspect.getsource(sys.modules[function.__module__]),  # the function and its backend
+        *_code(function),
+        *_code(backend),
         *_structure(module),
     ]
     for key, value in module.state_dict(keep_vars=True).items():
@@ -133,6 +142,12 @@ def cache_key(function: Callable, module: nn.Module, batch: TensorDictBase) -> s
     for key, value in batch.items(include_nested=True, leaves_only=True):
         parts.append((key, tuple(value.shape), str(value.dtype)))
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:32]
+
+
+def _code(function: Callable) -> tuple[str, str, str]:
+    """A function's name and the source of its whole module (which holds what it calls)."""
+    source = inspect.getsource(inspect.getmodule(function))
+    return function.__module__, function.__qualname__, source
 
 
 def _structure(module: nn.Module) -> list[tuple]:
