@@ -177,13 +177,20 @@ def test_the_compiled_updates_decompositions_pickle_for_inductors_graph_cache():
     assert pickle.dumps(_inductor_decompositions()) != pickle.dumps(table)
 
 
-def test_a_compiled_update_is_not_traced_again_after_a_checkpoints_state_dict():
-    """SACLoss registers its target entropy lazily; the state_dict a checkpoint takes must not
-    change the module under the compiled update (a second trace: seconds of every training)."""
-    loss, update = compiled_update()
+def loss_and_batch(seed: int = 0, **config) -> tuple:
+    torch.manual_seed(seed)
+    cfg = SACConfig(**{"hidden_sizes": [16], **config})
+    return make_loss(*networks(cfg), cfg)[0], transitions(terminated=False, truncated=False)
+
+
+def test_a_checkpoints_state_dict_leaves_the_loss_under_the_same_compile_cache_key():
+    """SACLoss registers its target entropy lazily (its first loss, or the first checkpoint's
+    state_dict): a loss that changed under a checkpoint would key another compile, and a resumed
+    run would compile its update anew (seconds of every resume)."""
+    loss, batch = loss_and_batch()
+    before = compile_cache.cache_key(make_update, loss, batch, update_backend)
     loss.state_dict()
-    with torch._dynamo.config.patch(error_on_recompile=True):
-        update(transitions(terminated=False, truncated=False))
+    assert compile_cache.cache_key(make_update, loss, batch, update_backend) == before
 
 
 @pytest.mark.parametrize("activation", ["relu", "silu"])
@@ -215,12 +222,6 @@ def test_a_compiled_update_is_loaded_from_the_cache_and_computes_what_its_trace_
         assert torch.equal(got, expected)
 
 
-def loss_and_batch(seed: int = 0, **config) -> tuple:
-    torch.manual_seed(seed)
-    cfg = SACConfig(**{"hidden_sizes": [16], **config})
-    return make_loss(*networks(cfg), cfg)[0], transitions(terminated=False, truncated=False)
-
-
 def test_the_cache_key_names_the_modules_structure_not_its_parameters_values():
     def key(seed: int = 0, **config) -> str:
         loss, batch = loss_and_batch(seed, **config)
@@ -236,24 +237,27 @@ def test_the_cache_key_names_the_modules_structure_not_its_parameters_values():
     assert len({key(), *others}) == 5
 
 
-@pytest.mark.parametrize("stale", ["garbage", "another module's compile"])
-def test_a_cached_compile_that_does_not_fit_is_compiled_anew_with_a_warning(
-    stale, tmp_path, monkeypatch
-):
+def test_a_cached_compile_that_does_not_fit_is_compiled_anew_with_a_warning(tmp_path, monkeypatch):
     monkeypatch.setenv("MIGRATION_COMPILE_CACHE", str(tmp_path))
     traced = first_update("relu", compile=True)
     (relu_file,) = tmp_path.glob("*.bin")
-    if stale == "garbage":
-        relu_file.write_bytes(b"not a compiled function")
-    else:  # the SiLU networks' compile under the ReLU networks' key: the eager check finds it
-        first_update("silu", compile=True)
-        (silu_file,) = set(tmp_path.glob("*.bin")) - {relu_file}
-        silu_file.replace(relu_file)
-    with pytest.warns(UserWarning, match="is not usable .*; compiling anew"):
-        again = first_update("relu", compile=True)
-    for got, expected in zip(again, traced, strict=True):
-        assert torch.allclose(got, expected, rtol=1e-5, atol=1e-7)
-    assert len(list(tmp_path.glob("*.bin"))) == 1  # the fitting compile, written over it
+
+    def assert_compiled_anew():
+        with pytest.warns(UserWarning, match="is not usable .*; compiling anew"):
+            again = first_update("relu", compile=True)
+        for got, expected in zip(again, traced, strict=True):
+            assert torch.allclose(got, expected, rtol=1e-5, atol=1e-7)
+        assert relu_file.read_bytes() != stale  # the fitting compile, written over it
+
+    stale = b"not a compiled function"
+    relu_file.write_bytes(stale)
+    assert_compiled_anew()
+    # the SiLU networks' compile under the ReLU networks' key: the check against eager finds it
+    first_update("silu", compile=True)
+    (silu_file,) = set(tmp_path.glob("*.bin")) - {relu_file}
+    stale = silu_file.read_bytes()
+    silu_file.replace(relu_file)
+    assert_compiled_anew()
 
 
 def test_critic_layer_norm_normalises_each_hidden_layer_of_the_critics_alone():
