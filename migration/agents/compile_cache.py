@@ -139,6 +139,8 @@ def cache_key(
     ]
     for key, value in module.state_dict(keep_vars=True).items():
         parts.append((key, tuple(value.shape), str(value.dtype), value.requires_grad))
+    # in their order, which the compiled function's guards check: a batch from a buffer restored
+    # from a checkpoint holds its keys in another order, and gets a compile of its own
     for key, value in batch.items(include_nested=True, leaves_only=True):
         parts.append((key, tuple(value.shape), str(value.dtype)))
     return hashlib.sha256(repr(parts).encode()).hexdigest()[:32]
