@@ -129,9 +129,8 @@ def test_adams_steps_over_all_parameters_at_once_are_those_one_parameter_at_a_ti
             update(transitions(terminated=False, truncated=False))
         return torch.cat([p.detach().flatten() for p in loss.parameters()])
 
-    assert all(
-        o.param_groups[0]["foreach"] for o in make_optimizers(*loss_and_batch()[:1], 1e-3).values()
-    )
+    optimizers = make_optimizers(loss_and_batch()[0], 1e-3).values()
+    assert all(optimizer.param_groups[0]["foreach"] for optimizer in optimizers)
     assert torch.equal(trained(one_at_a_time=False), trained(one_at_a_time=True))
 
 

@@ -6,7 +6,7 @@ about 3 900 guards on the loss module's structure (about 1 ms an update on a 2-c
 :func:`compile_batch_function` instead compiles the function ahead of its first call
 (``torch.compile(...).aot_compile``), keeps only the guards on the batch's tensors and on
 torch's global state, and saves the result in :func:`cache_dir`. A later process with the same
-module, batch layout, code and software loads it in about 1.5 s.
+module, batch layout, code and software loads it in about 1.7 s.
 
 Dropping the guards on the module is safe because the compiled function belongs to one module
 for its whole life, and a saved one is loaded only where
@@ -220,12 +220,10 @@ def _load(path: Path, function: Callable, module: nn.Module, name: str):
 
 def _unchanged(source) -> bool:
     """Whether the lines of an inlined source still hash as when the function was traced."""
-    from torch._dynamo.package import _hash_source
+    from torch._dynamo.package import _hash_sourcelines  # as Dynamo hashed them when saving
 
-    lines = inspect.getsource(importlib.import_module(source.module)).splitlines(keepends=True)
-    return _hash_source("".join(lines[source.firstlineno - 1 : source.lastlineno - 1])) == (
-        source.checksum
-    )
+    module = importlib.import_module(source.module)
+    return _hash_sourcelines(module, source.firstlineno, source.lastlineno) == source.checksum
 
 
 def _check_against_eager(compiled: Callable, function: Callable, batch: TensorDictBase) -> None:

@@ -314,8 +314,8 @@ def make_update(
 
     Returns the detached losses, ``alpha`` and ``entropy`` (scalars). The target networks are
     not moved: the caller steps its ``SoftUpdate`` after each update. With ``cfg.compile`` the
-    loss and its backward run as ``torch.compile``d graphs (compiled on the first call, 10-15 s,
-    or loaded from an earlier compile, about 1.5 s); the optimiser steps stay eager (compiled,
+    loss and its backward run as ``torch.compile``d graphs (compiled on the first call, 10-17 s,
+    or loaded from an earlier compile, about 1.7 s); the optimiser steps stay eager (compiled,
     Adam's steps round differently and were no faster: docs/benchmarks.md).
     """
     if not cfg.compile:

@@ -65,18 +65,15 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+def train_command(run_dir: Path, *overrides: str) -> list[str]:
+    """``python -m migration.train`` with ``overrides``, into ``run_dir``."""
+    return [sys.executable, "-m", "migration.train", *overrides, f"hydra.run.dir={run_dir}"]
+
+
 def train_one(seed: int, overrides: list[str], budget: float) -> dict[str, Any]:
     """One training run to the bar; its first solved evaluation (or its best one)."""
     run_dir = Path(tempfile.mkdtemp(prefix=f"bench-train-seed{seed}-"))
-    command = [
-        sys.executable,
-        "-m",
-        "migration.train",
-        "train.stop_when_solved=true",
-        f"seed={seed}",
-        f"hydra.run.dir={run_dir}",
-        *overrides,
-    ]
+    command = train_command(run_dir, "train.stop_when_solved=true", f"seed={seed}", *overrides)
     print("running:", " ".join(command), flush=True)
     launched = time.time()
     try:
@@ -107,16 +104,13 @@ def warm_up(overrides: list[str], budget: float) -> float:
     is for every training after the first on a machine: one collector batch and its updates, no
     figures."""
     run_dir = Path(tempfile.mkdtemp(prefix="bench-train-warmup-"))
-    command = [
-        sys.executable,
-        "-m",
-        "migration.train",
+    command = train_command(
+        run_dir,
         *overrides,
         "train.init_random_frames=0",
         "train.total_frames=1",  # one collector batch, and its updates
         "eval.figures=false",
-        f"hydra.run.dir={run_dir}",
-    ]
+    )
     print("warming the compile cache:", " ".join(command), flush=True)
     launched = time.time()
     try:
