@@ -1,7 +1,11 @@
 """The SAC networks, loss and update: what the TD target bootstraps from, how an update runs."""
 
+import os
 import pickle
+import subprocess
+import sys
 import warnings
+from pathlib import Path
 
 import pytest
 import torch
@@ -165,6 +169,29 @@ def test_the_compiled_relu_backward_reads_the_saved_output_as_eager_autograd_doe
         update(transitions(terminated=False, truncated=False))
     operators = {event.key for event in profile.key_averages()}
     assert "aten::threshold_backward" in operators
+
+
+def test_the_compiled_update_compiles_where_the_environment_variable_ci_is_set(tmp_path):
+    """Wherever ``CI`` is set (GitHub Actions sets it), Inductor runs a check meant for torch's
+    own CI on the fallbacks it makes: ReLU's backward, kept undecomposed, must not meet it. A
+    fresh process and empty caches, so that Inductor lowers the graph."""
+    env = {
+        **os.environ,
+        "CI": "true",
+        "TORCHINDUCTOR_CACHE_DIR": str(tmp_path / "inductor"),
+        "MIGRATION_COMPILE_CACHE": str(tmp_path / "migration"),
+    }
+    script = "from tests.test_sac import first_update; first_update('relu', compile=True)"
+    run = subprocess.run(
+        [sys.executable, "-c", script],
+        env=env,
+        cwd=Path(__file__).parents[1],
+        capture_output=True,
+        text=True,
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert "compiled without a cache" not in run.stderr
+    assert len(list((tmp_path / "migration").glob("*.bin"))) == 1
 
 
 def test_the_compiled_updates_decompositions_pickle_for_inductors_graph_cache():

@@ -368,8 +368,31 @@ def update_backend(graph: torch.fx.GraphModule, example_inputs: list) -> Callabl
     """
     from torch._inductor.compile_fx import compile_fx  # 1.8 s to import: only to compile
 
+    _fall_back_to_eager_relu_backward()
     with inductor_config.patch(fallback_random=True):
         return compile_fx(graph, example_inputs, decompositions=_update_decompositions())
+
+
+def _fall_back_to_eager_relu_backward() -> None:
+    """Register eager ``threshold_backward`` as Inductor's kernel for ReLU's backward.
+
+    Left undecomposed, Inductor would make this fallback itself at the first compile, as for any
+    operator it has no lowering for, but with a check meant for torch's own CI: wherever the
+    environment variable ``CI`` is set (GitHub Actions sets it), an implicit fallback for an
+    operator that has a decomposition raises an AssertionError. Registered here, it is the same
+    fallback (eager's kernel, contiguous inputs as for an implicit fallback in a backward)
+    without the check.
+    """
+    from torch._inductor import lowering
+
+    relu_backward = torch.ops.aten.threshold_backward.default
+    if relu_backward not in lowering.lowerings:
+        lowering.make_fallback(
+            relu_backward,
+            layout_constraint=lowering.require_contiguous,
+            warn=False,
+            get_decomp_fn=_update_decompositions,
+        )
 
 
 class _Decompositions(dict):
