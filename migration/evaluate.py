@@ -32,7 +32,8 @@ from hydra.core.override_parser.types import OverrideType
 from hydra.errors import HydraException
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tensordict import TensorDictBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from migration import build, schema
 from migration.agents.naive import naive_trajectory, trajectory_energies
@@ -103,15 +104,7 @@ def rollout_smart(env: MigrationEnv, actor) -> list[Trajectory]:
     """
     max_steps = math.ceil(env.task.t_max / env.task.dt - 1e-6)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        # until every agent is done once (an agent's steps after its first done are not read)
-        alone = env.num_agents == 1
-        data = env.rollout(
-            max_steps,
-            actor,
-            break_when_any_done=alone,
-            break_when_all_done=not alone,
-            auto_cast_to_device=True,
-        )
+        data = rollout_until_all_done(env, actor, max_steps)
     episodes = []
     for i in range(env.num_agents):  # a handful of evaluation episodes, for bookkeeping only
         ep = data[i]
@@ -139,6 +132,28 @@ def rollout_smart(env: MigrationEnv, actor) -> list[Trajectory]:
         )
         episodes.append(trajectory)
     return episodes
+
+
+def rollout_until_all_done(env: MigrationEnv, policy, max_steps: int) -> TensorDictBase:
+    """The steps ``[N, K]`` of all N agents of ``env`` from its reset, until every agent has
+    been done at least once, or for ``max_steps``.
+
+    An agent's steps after its first done are not read, so it steps on with the others, where
+    TorchRL's ``env.rollout(break_when_all_done=True)`` would keep it still by merging each of
+    its steps with its last one (``torch.where`` over the whole step: a third of an
+    evaluation's time); the steps up to each agent's first done are the same to the bit.
+    """
+    tensordict = env.reset()
+    steps = []
+    done_once = torch.zeros(env.batch_size, dtype=torch.bool, device=env.device)  # [N]
+    for _ in range(max_steps):
+        tensordict = env.step(policy(tensordict))
+        steps.append(tensordict)
+        done_once |= tensordict["next", "done"].squeeze(-1)
+        if done_once.all():
+            break
+        tensordict = step_mdp(tensordict)  # the next step's input: its "next" entries
+    return torch.stack(steps, dim=env.batch_dims)
 
 
 @dataclass

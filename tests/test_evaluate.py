@@ -132,3 +132,34 @@ def test_circular_correlation_does_not_depend_on_where_angles_wrap():
         assert rotated == pytest.approx(c, abs=1e-6)  # float32 angles
     # Pearson's eq. 9 from +x sees the same motion scattered between -pi and pi
     assert angle_correlation(_unit(theta_p), _unit(theta_f)) < c - 0.2
+
+
+def test_the_evaluation_rollout_is_torchrls_up_to_each_agents_first_done():
+    """Agents released over the domain end at different steps (out of the domain, at the time
+    limit): each one's steps up to its first done are those of TorchRL's rollout that stops
+    when all are done, and the rollout stops at the same step."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from migration.agents.sac import make_actor
+    from migration.envs import MigrationEnv, TaskParams
+    from migration.evaluate import rollout_until_all_done
+    from migration.flows import DoubleGyre
+
+    task = TaskParams(t_max=6.0, propel_max=0.5, random_start_fraction=1.0)
+    env = MigrationEnv(DoubleGyre(), task, num_agents=16)
+    torch.manual_seed(0)
+    actor = make_actor(env.observation_size, env.action_spec_unbatched, [8])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        env.set_seed(0)
+        ours = rollout_until_all_done(env, actor, max_steps=60)
+        env.set_seed(0)
+        torchrl = env.rollout(60, actor, break_when_any_done=False, break_when_all_done=True)
+    assert ours.shape == torchrl.shape
+    done = ours["next", "done"].squeeze(-1)  # [N, K]
+    first_done = done.int().argmax(1)
+    assert done.any(1).all() and len(set(first_done.tolist())) > 3  # ends at several steps
+    for agent, last in enumerate(first_done.tolist()):
+        ours_agent = ours[agent, : last + 1].exclude("_step")
+        torchrl_agent = torchrl[agent, : last + 1].exclude("_step")
+        assert set(ours_agent.keys(True, True)) == set(torchrl_agent.keys(True, True))
+        assert (ours_agent == torchrl_agent).all()
