@@ -152,6 +152,22 @@ def load_state(target: Any, state: dict[str, Any], path: Path) -> None:
         ) from None
 
 
+def one_adam_state(optimizers: dict[str, Any]) -> dict[str, Any]:
+    """The saved optimizer states by name, those of a checkpoint from before one Adam stepped
+    all of SAC's parameters (``"actor"``, ``"qvalue"``, ``"alpha"``, an Adam each) as that one
+    Adam's (``"sac"``): the same parameters in the same order, each with its own moments."""
+    if set(optimizers) != {"actor", "qvalue", "alpha"}:
+        return optimizers
+    state, parameters = {}, []
+    for name in ("actor", "qvalue", "alpha"):
+        for index in optimizers[name]["param_groups"][0]["params"]:
+            if index in optimizers[name]["state"]:
+                state[len(parameters)] = optimizers[name]["state"][index]
+            parameters.append(len(parameters))
+    group = {**optimizers["actor"]["param_groups"][0], "params": parameters}
+    return {"sac": {"state": state, "param_groups": [group]}}
+
+
 # ------------------------------------------------------------------------ replay buffer
 def save_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> dict[str, Any]:
     """Write the buffer's transitions into ``directory``, a folder that must not exist yet.
@@ -280,8 +296,9 @@ class TrainingState:
             )
         load_state(self.actor, saved["actor"], run.last)
         load_state(self.loss, saved["loss"], run.last)
+        optimizers = one_adam_state(saved["optimizers"])
         for key, opt in self.optimizers.items():
-            load_state(opt, saved["optimizers"][key], run.last)
+            load_state(opt, optimizers[key], run.last)
         self.env.generator.set_state(saved["rng"]["env"])
         self.env.restore(TensorDict(saved["env_state"], batch_size=self.env.batch_size))
         buffer_dir = run.checkpoints / saved["buffer"]["dir"]

@@ -22,6 +22,7 @@ from migration.checkpoint import (
     file_record,
     load_buffer,
     load_checkpoint,
+    one_adam_state,
     save_buffer,
     save_checkpoint,
     verify_file,
@@ -155,6 +156,35 @@ def test_an_old_buffer_without_records_is_still_refused_when_damaged(tmp_path, d
 def test_checkpoints_from_before_the_records_still_load():
     saved = load_checkpoint(OLD_RUN / "checkpoints" / "last.pt")
     assert "files" not in saved["buffer"] and saved["progress"]["frames"] == 1536
+
+
+def test_an_adam_each_for_actor_critics_and_alpha_resumes_as_the_one_adam():
+    """Checkpoints from before one Adam stepped every SAC parameter hold an Adam each for the
+    actor, the critics and alpha: each parameter gets its own moments and step count back."""
+    torch.manual_seed(0)
+    shapes = {"actor": [(3, 2), (3,)], "qvalue": [(4,)], "alpha": [()]}
+    groups = {name: [torch.nn.Parameter(torch.randn(s)) for s in ss] for name, ss in shapes.items()}
+    parameters = [p for ps in groups.values() for p in ps]
+    each = {name: torch.optim.Adam(ps, lr=1e-3) for name, ps in groups.items()}
+
+    def step(name: str) -> None:
+        for p in groups[name]:
+            p.grad = torch.randn_like(p)
+        each[name].step()
+
+    for name in ("actor", "qvalue", "alpha", "qvalue"):  # the critics' Adam steps twice
+        step(name)
+    one = torch.optim.Adam(parameters, lr=1e-3)
+    one.load_state_dict(
+        one_adam_state({name: opt.state_dict() for name, opt in each.items()})["sac"]
+    )
+    for name, optimizer in each.items():
+        for p in groups[name]:
+            for key in ("step", "exp_avg", "exp_avg_sq"):
+                assert torch.equal(one.state[p][key], optimizer.state[p][key])
+    assert one.state[groups["qvalue"][0]]["step"] == 2
+    already_one = {"sac": one.state_dict()}
+    assert one_adam_state(already_one) is already_one
 
 
 # ------------------------------------------------------------ a damaged run folder, end to end

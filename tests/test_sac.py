@@ -119,23 +119,34 @@ def test_an_update_is_deterministic_for_a_seed_and_fused_adam_computes_the_same_
     assert not torch.equal(plain, trained_parameters(fused=False, updates=0))  # they moved
 
 
-def test_adams_steps_over_all_parameters_at_once_are_those_one_parameter_at_a_time():
-    def trained(one_at_a_time: bool) -> torch.Tensor:
+def test_one_adam_over_all_parameters_steps_as_one_adam_each_one_parameter_at_a_time():
+    """The default, one foreach Adam over every SAC parameter, against torch's default on the
+    CPU (one parameter at a time) and against an Adam each for the actor, the critics and
+    alpha (the default before; checkpoints of it resume as the one Adam: tests/test_checkpoint)."""
+
+    def trained(way: str) -> torch.Tensor:
         torch.manual_seed(0)
         cfg = SACConfig(hidden_sizes=[16])
         loss, _ = make_loss(*networks(cfg), cfg)
         optimizers = make_optimizers(loss, cfg.lr)
-        if one_at_a_time:  # torch's default on the CPU
-            for optimizer in optimizers.values():
-                optimizer.param_groups[0]["foreach"] = None
+        if way == "one parameter at a time":
+            optimizers["sac"].param_groups[0]["foreach"] = None
+        if way == "an Adam each":
+            optimizers = {
+                "actor": torch.optim.Adam(loss.actor_network_params.values(True, True), cfg.lr),
+                "qvalue": torch.optim.Adam(loss.qvalue_network_params.values(True, True), cfg.lr),
+                "alpha": torch.optim.Adam([loss.log_alpha], cfg.lr),
+            }
         update = make_update(loss, optimizers, cfg)
         for _ in range(5):
             update(transitions(terminated=False, truncated=False))
         return torch.cat([p.detach().flatten() for p in loss.parameters()])
 
-    optimizers = make_optimizers(loss_and_batch()[0], 1e-3).values()
-    assert all(optimizer.param_groups[0]["foreach"] for optimizer in optimizers)
-    assert torch.equal(trained(one_at_a_time=False), trained(one_at_a_time=True))
+    (optimizer,) = make_optimizers(loss_and_batch()[0], 1e-3).values()
+    assert optimizer.param_groups[0]["foreach"]
+    default = trained("default")
+    assert torch.equal(default, trained("one parameter at a time"))
+    assert torch.equal(default, trained("an Adam each"))
 
 
 def first_update(activation: str, compile: bool):

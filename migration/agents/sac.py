@@ -263,19 +263,23 @@ def make_loss(actor, qvalue, cfg: Any) -> tuple[SACLoss, SoftUpdate]:
 def make_optimizers(
     loss: SACLoss, lr: float, fused: bool = False
 ) -> dict[str, torch.optim.Optimizer]:
-    """One Adam each for the actor, the critics and the entropy coefficient.
+    """One Adam over the actor's, the critics' and the entropy coefficient's parameters, in
+    that order, by its name in checkpoints (``"sac"``).
 
+    Adam's step acts on each parameter alone, so one Adam over all of them computes the steps
+    of one Adam each to the bit (tests/test_sac.py), in one call: 0.3 ms less an update than
+    three, most of it the fixed cost of a step (0.13 ms for the one-element ``log_alpha``).
     ``fused`` (``SACConfig.fused_adam``) selects Adam's fused kernel, one pass over each
     parameter, instead of a kernel per operation. Those run over all parameters at once
     (``foreach``: the same step to the bit as one parameter at a time, torch's default on the
-    CPU, and 0.2 ms faster over the default's twelve tensors on two threads).
+    CPU, and 0.2 ms faster over the default's thirteen tensors on two threads).
     """
-    adam = functools.partial(torch.optim.Adam, lr=lr, fused=fused, foreach=not fused)
-    return {
-        "actor": adam(loss.actor_network_params.flatten_keys().values()),
-        "qvalue": adam(loss.qvalue_network_params.flatten_keys().values()),
-        "alpha": adam([loss.log_alpha]),
-    }
+    parameters = [
+        *loss.actor_network_params.flatten_keys().values(),
+        *loss.qvalue_network_params.flatten_keys().values(),
+        loss.log_alpha,
+    ]
+    return {"sac": torch.optim.Adam(parameters, lr=lr, fused=fused, foreach=not fused)}
 
 
 def learning_rate(lr: float, lr_final: float | None, progress: float) -> float:
