@@ -140,8 +140,8 @@ def rollout_until_all_done(env: MigrationEnv, policy, max_steps: int) -> TensorD
 
     An agent's steps after its first done are not read, so it steps on with the others, where
     TorchRL's ``env.rollout(break_when_all_done=True)`` would keep it still by merging each of
-    its steps with its last one (``torch.where`` over the whole step: a third of an
-    evaluation's time); the steps up to each agent's first done are the same to the bit.
+    its steps with its last one (``torch.where`` over the whole step: up to a third
+    of an evaluation's time); the steps up to each agent's first done are the same to the bit.
     """
     tensordict = env.reset()
     steps = []

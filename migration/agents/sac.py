@@ -355,6 +355,10 @@ def _compiled_total_loss(loss: SACLoss) -> Callable[[TensorDictBase], tuple]:
     return compile_batch_function(total_loss, loss, update_backend, name="loss")
 
 
+# ReLU's backward, which the compiled update keeps undecomposed (update_backend)
+RELU_BACKWARD = torch.ops.aten.threshold_backward.default
+
+
 def update_backend(graph: torch.fx.GraphModule, example_inputs: list) -> Callable:
     """Inductor, the ``torch.compile`` backend, with two changes for the SAC update.
 
@@ -389,10 +393,9 @@ def _fall_back_to_eager_relu_backward() -> None:
     """
     from torch._inductor import lowering
 
-    relu_backward = torch.ops.aten.threshold_backward.default
-    if relu_backward not in lowering.lowerings:
+    if RELU_BACKWARD not in lowering.lowerings:
         lowering.make_fallback(
-            relu_backward,
+            RELU_BACKWARD,
             layout_constraint=lowering.require_contiguous,
             warn=False,
             get_decomp_fn=_update_decompositions,
@@ -428,5 +431,5 @@ def _inductor_decompositions(names: tuple[str, ...] | None = None) -> _Decomposi
 def _update_decompositions() -> _Decompositions:
     """Inductor's decompositions under ``fallback_random``, less ReLU's backward's."""
     table = _inductor_decompositions()
-    table.pop(torch.ops.aten.threshold_backward.default, None)
+    table.pop(RELU_BACKWARD, None)
     return table
