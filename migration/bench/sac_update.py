@@ -166,10 +166,12 @@ def measure(
     seconds: dict[str, list[float]] = {mode: [] for mode in modes}
     for _ in range(rounds):
         for mode, step in steps.items():
-            fresh = [batch.clone() for batch in batches]  # the loss writes into its batch
+            # the loss writes into its batch: each update gets an untouched copy, as the
+            # training's gets a fresh draw (a compiled update is specialised on its keys)
+            fresh = [batches[i % len(batches)].clone() for i in range(updates)]
             start = time.perf_counter()
-            for i in range(updates):
-                step(fresh[i % len(fresh)])
+            for batch in fresh:
+                step(batch)
             seconds[mode].append((time.perf_counter() - start) / updates)
     ceiling = matmul_rate(width, batch_size, rounds) / update_flops(width, batch_size)
     for mode in modes:
