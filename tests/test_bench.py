@@ -51,7 +51,7 @@ def test_the_sac_suite_gives_every_timed_update_a_batch_no_update_has_written_in
 
     def checking_mode(mode, width, activation="relu"):
         def step(batch):
-            assert "td_error" not in batch.keys(), "a batch an update has written into"
+            assert "td_error" not in batch, "a batch an update has written into"
             batch.set("td_error", batch["action"][:, 0])
             return batch
 
