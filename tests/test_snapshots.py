@@ -50,6 +50,25 @@ def test_each_snapshot_acts_alone_as_among_others_and_as_the_actor_with_its_para
     assert len({tuple(batched[s * episodes].tolist()) for s in range(4)}) == 4  # four policies
 
 
+def test_a_snapshots_action_is_torchrls_deterministic_tanh_normal_action_to_the_bit():
+    torch.manual_seed(0)
+    actor = make_actor(7, Bounded(-1.0, 1.0, shape=(2,)), [32, 32])
+    with torch.no_grad():  # locs from about -30 to 30: tanh saturates, where the safe tanh clips
+        policy_network(actor)[0][-1].weight.mul_(200.0)
+    policy = SnapshotPolicy(actor, nudged_snapshots(actor, 3))
+    observation = torch.randn(3 * 50, 7)
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        action = policy(TensorDict(observation=observation, batch_size=[150]))["action"]
+        loc, scale = policy._batched(
+            policy.network, policy.stacked, observation.unflatten(0, (3, -1))
+        )
+        expected = actor.module[1](
+            TensorDict(loc=loc.flatten(0, 1), scale=scale.flatten(0, 1), batch_size=[150])
+        )["action"]
+    assert torch.equal(action, expected)
+    assert (action.abs() == 1).logical_not().all() and (action.abs() > 0.9999).any()
+
+
 def test_copies_of_the_evaluation_env_repeat_its_releases_and_pairs(tiny_run):
     cfg = RunFolder(tiny_run).load_config()
     cfg.eval.episodes, cfg.env.start_box, cfg.env.goal_box = 2, [1.2, 0.2, 1.8, 0.8], None

@@ -16,6 +16,7 @@ from torch._inductor import config as inductor_config
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
+from torchrl.modules.distributions.utils import safetanh_noeps
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from migration.agents.compile_cache import compile_batch_function
@@ -168,10 +169,12 @@ class SnapshotPolicy(nn.Module):
 
     Called on the tensordict of an environment of S x E agents, snapshot s acts for agents
     ``s*E .. (s+1)*E - 1``: each Linear layer of the policy network is one ``baddbmm`` over the
-    stacked weights ``[S, out, in]``, every other layer (the activations, the split into loc
-    and scale) runs as it is, and the actor's own distribution module turns loc and scale into
-    the action. A snapshot's actions do not depend on S, to the bit, where they may differ
-    from the actor's own ``nn.Linear`` in the last bit (tests/test_snapshots.py): so every
+    stacked weights ``[S, out, in]`` and every other layer (the activations, the split into loc
+    and scale) runs as it is. The action is the deterministic one of the actor's TanhNormal on
+    [-1, 1] (``TanhNormal.deterministic_sample``: its safe tanh of the Normal's mean, ``loc``),
+    computed without building the distribution, which took half a policy step's time; the
+    same to the bit (tests/test_snapshots.py). A snapshot's actions do not depend on S, to the
+    bit, where they may differ from the actor's own ``nn.Linear`` in the last bit: so every
     evaluation of a trained actor runs through this module, S = 1 alone included
     (:func:`migration.evaluate.evaluate_actor`).
     """
@@ -179,16 +182,13 @@ class SnapshotPolicy(nn.Module):
     def __init__(self, actor, snapshots: list[TensorDictBase]):
         super().__init__()
         self.network = policy_network(actor)
-        self.distribution = actor.module[1]
         self.stacked = torch.stack(snapshots)  # [S] of the network's parameters
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         snapshots = self.stacked.shape[0]
         x = tensordict["observation"].unflatten(0, (snapshots, -1))  # [S, E, D]
-        loc, scale = self._batched(self.network, self.stacked, x)  # [S, E, A] each
-        tensordict.set("loc", loc.flatten(0, 1))
-        tensordict.set("scale", scale.flatten(0, 1))
-        return self.distribution(tensordict)
+        loc, _ = self._batched(self.network, self.stacked, x)  # [S, E, A]
+        return tensordict.set("action", safetanh_noeps(loc.flatten(0, 1)))
 
     def _batched(self, module: nn.Module, params: TensorDictBase | None, x):
         if isinstance(module, nn.Sequential):
