@@ -53,7 +53,7 @@ def test_each_snapshot_acts_alone_as_among_others_and_as_the_actor_with_its_para
 def test_a_snapshots_action_is_torchrls_deterministic_tanh_normal_action_to_the_bit():
     torch.manual_seed(0)
     actor = make_actor(7, Bounded(-1.0, 1.0, shape=(2,)), [32, 32])
-    with torch.no_grad():  # locs from about -30 to 30: tanh saturates, where the safe tanh clips
+    with torch.no_grad():  # locs from about -60 to 90: tanh saturates, where the safe tanh clips
         policy_network(actor)[0][-1].weight.mul_(200.0)
     policy = SnapshotPolicy(actor, nudged_snapshots(actor, 3))
     observation = torch.randn(3 * 50, 7)

@@ -172,7 +172,7 @@ class SnapshotPolicy(nn.Module):
     stacked weights ``[S, out, in]`` and every other layer (the activations, the split into loc
     and scale) runs as it is. The action is the deterministic one of the actor's TanhNormal on
     [-1, 1] (``TanhNormal.deterministic_sample``: its safe tanh of the Normal's mean, ``loc``),
-    computed without building the distribution, which took half a policy step's time; the
+    computed without building the distribution, which took about a fifth of a policy step; the
     same to the bit (tests/test_snapshots.py). A snapshot's actions do not depend on S, to the
     bit, where they may differ from the actor's own ``nn.Linear`` in the last bit: so every
     evaluation of a trained actor runs through this module, S = 1 alone included
