@@ -147,7 +147,7 @@ def make_actor(
         in_keys=["loc", "scale"],
         spec=action_spec,
         distribution_class=TanhNormal,
-        distribution_kwargs={"low": -1.0, "high": 1.0},
+        distribution_kwargs={"low": -1.0, "high": 1.0},  # SnapshotPolicy's action assumes these
         default_interaction_type=ExplorationType.RANDOM,
         return_log_prob=False,
     )

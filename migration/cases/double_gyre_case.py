@@ -45,7 +45,7 @@ CASE = Case(
         },
         # an evaluation after every 4 collector batches of the default 128 agents x 10 steps, of
         # the policy after every 8 of their 320 updates (40 policies in one rollout of 40 agents,
-        # 0.35-0.5 s): the first policy to meet the bar is not missed (docs/choices.md)
+        # 0.33-0.5 s): the first policy to meet the bar is not missed (docs/choices.md)
         "train": {"eval_every_frames": 5120, "eval_snapshot_every": 8},
     },
     figures=figures,
