@@ -1,8 +1,8 @@
 """``python -m migration.record [flow.recording_duration=200 flow.stored_resolution=64 ...]``.
 
 Finds, or produces, the recorded Rayleigh-Benard flow of the config ``flow`` (the producer and
-the config: :mod:`migration.flows.recorder`) and prints its path, size, Nusselt and Reynolds
-numbers, u_rms and interpolation error.
+the config: :mod:`migration.flows.rayleigh_benard`) and prints its path, size, Nusselt and
+Reynolds numbers, u_rms and interpolation error.
 """
 
 from __future__ import annotations
@@ -21,8 +21,12 @@ from omegaconf import DictConfig, OmegaConf
 from migration.cases import register_flows
 from migration.checks import ConfigError
 from migration.flows.lbm import SimulationDiverged
-from migration.flows.recorder import RecordedRayleighBenardConfig, ensure_recording
-from migration.flows.recording import CorruptRecording, metadata_path
+from migration.flows.rayleigh_benard import (
+    CorruptRecording,
+    RecordedRayleighBenardConfig,
+    ensure_recording,
+    metadata_path,
+)
 
 # --------------------------------------------------------------------------------- app
 register_flows()  # flow=rayleigh_benard, the recorded flow's schema (migration.cases)

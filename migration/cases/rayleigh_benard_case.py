@@ -1,7 +1,7 @@
 """Turbulent Rayleigh-Benard convection (paper Sec. IV): schema, task and the paper's figures.
 
 The flow is read from a recording of the lattice Boltzmann solver (Ra = 1e8, Pr = 0.71,
-Gamma = 2; :mod:`migration.flows.recording`), produced on first use. Units of what the agent
+Gamma = 2; :mod:`migration.flows.rayleigh_benard`), produced on first use. Units of what the agent
 sees: lengths in H; velocities and times, and with them everything in ``env``, in the unit that
 ``flow.units`` names: by default the paper's lattice units at Mach 0.1 (a velocity unit of
 U / (10 sqrt 3), a time unit of 10 sqrt(3) free-fall times), ``flow.units=free_fall`` for
@@ -13,13 +13,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from migration.cases import Case
-from migration.flows.recorder import RecordedRayleighBenardConfig
+from migration.flows.rayleigh_benard import RecordedRayleighBenardConfig
 
 
 def figures(out: Path, evaluation, episodes: dict | None) -> list[Path]:
     """Fig-RB_trajectory, -trajectory-compare, -energy-compare of the best release and, given
     the training episodes, Fig-RB-training with insets of two failed releases and the best."""
-    from migration import plots  # matplotlib takes 0.6 s to import: not at a training's start
+    from migration import plots  # matplotlib is imported only where figures are drawn
 
     best = evaluation.best
     smart, naive = evaluation.smart[best], evaluation.naive[best]

@@ -1,9 +1,10 @@
 """A recorded Rayleigh-Benard flow: snapshots on disk, sampled in space and time.
 
 The lattice Boltzmann solver is far too slow to run beside the agents, so the flow is run
-once (``python -m migration.record``, :func:`migration.flows.recorder.ensure_recording`) and its
-velocity and temperature stored at a fixed interval; :class:`RecordedFlow` then reads any
-point at any time of the recording, bilinearly in space and linearly in time.
+once (``python -m migration.record``,
+:func:`migration.flows.rayleigh_benard.producer.ensure_recording`) and its velocity and
+temperature stored at a fixed interval; :class:`RecordedFlow` then reads any point at any
+time of the recording, bilinearly in space and linearly in time.
 
 A recording is one file ``<name>.pt`` with its metadata ``<name>.json`` beside it, in a
 cache folder. ``<name>`` ends in a hash of the *key*: every setting that determines the

@@ -5,8 +5,7 @@ from torchrl.envs.utils import check_env_specs
 
 from migration.envs import MigrationEnv, TaskParams
 from migration.flows.lbm import RayleighBenardSolver
-from migration.flows.live import LiveFlow
-from migration.flows.recorder import RecordedRayleighBenardConfig
+from migration.flows.rayleigh_benard import LiveFlow, RecordedRayleighBenardConfig
 
 TINY = dict(ra=1e5, resolution=16, allow_coarse=True, compile=False, stored_resolution=16)
 

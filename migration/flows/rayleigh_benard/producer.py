@@ -52,8 +52,8 @@ from migration.checks import ConfigError, require
 from migration.flows.base import Flow
 from migration.flows.lbm import RayleighBenardSolver
 from migration.flows.lbm.rb_schema import RayleighBenardConfig, validate
-from migration.flows.live import LiveFlow
-from migration.flows.recording import (
+from migration.flows.rayleigh_benard.live import LiveFlow
+from migration.flows.rayleigh_benard.reader import (
     STORED_DTYPES,
     CorruptRecording,
     RecordedFlow,
@@ -92,7 +92,8 @@ class RecordedRayleighBenardConfig(RayleighBenardConfig):
     cache_dir: str = "outputs/recordings"  # where recordings are found or produced
     recording_path: str | None = None  # a recording file to use instead; its key must match
     # "recorded": agents read the recording; "live": they ride the solver as it steps, all
-    # agents sharing one flow (migration.flows.live; meant for a GPU, flow.device=cuda)
+    # agents sharing one flow (migration.flows.rayleigh_benard.live; meant for a GPU,
+    # flow.device=cuda)
     mode: str = "recorded"
     # The unit of the velocities and times the agent sees (env.propel_max, dt, t_max, ...):
     # "lattice" reads them as the paper does, in lattice units of a solver run at lattice_mach

@@ -1,4 +1,4 @@
-"""Producing, caching, verifying and resuming recordings (migration.flows.recorder)."""
+"""Producing, caching, verifying and resuming recordings (rayleigh_benard.producer)."""
 
 from __future__ import annotations
 
@@ -15,10 +15,9 @@ import pytest
 import torch
 
 from migration.checks import ConfigError
-from migration.flows import recorder
 from migration.flows.lbm import RayleighBenardSolver
-from migration.flows.recorder import RecordedRayleighBenardConfig
-from migration.flows.recording import (
+from migration.flows.rayleigh_benard import RecordedRayleighBenardConfig, producer
+from migration.flows.rayleigh_benard.reader import (
     CorruptRecording,
     RecordedFlow,
     downsample,
@@ -50,7 +49,7 @@ def tiny(cache: Path, **overrides) -> RecordedRayleighBenardConfig:
 @pytest.fixture(scope="module")
 def produced(tmp_path_factory) -> tuple[RecordedRayleighBenardConfig, Path]:
     cfg = tiny(tmp_path_factory.mktemp("cache"))
-    return cfg, recorder.ensure_recording(cfg, progress=False)
+    return cfg, producer.ensure_recording(cfg, progress=False)
 
 
 def test_a_recording_holds_the_solver_fields_after_the_spinup(produced):
@@ -82,8 +81,8 @@ def test_a_present_recording_is_found_not_produced_again(produced, monkeypatch):
     def refuse(*args):
         raise AssertionError("produced again")
 
-    monkeypatch.setattr(recorder, "produce_recording", refuse)
-    assert recorder.ensure_recording(cfg, progress=False) == path
+    monkeypatch.setattr(producer, "produce_recording", refuse)
+    assert producer.ensure_recording(cfg, progress=False) == path
     assert path.stat().st_mtime_ns == mtime
     flow = cfg.build()
     assert isinstance(flow, RecordedFlow) and flow.snapshots == 11
@@ -99,9 +98,9 @@ def test_downsampling_keeps_the_value_at_each_coarse_node():
 
 def test_the_spinup_criterion_finds_where_the_kinetic_energy_settles():
     t = [0.5 * k for k in range(1, 201)]  # a spin-up of 100 free-fall times
-    settles_at_50 = recorder.stationarity(t, [min(x, 50.0) for x in t], 100.0)
+    settles_at_50 = producer.stationarity(t, [min(x, 50.0) for x in t], 100.0)
     assert settles_at_50["met"] and settles_at_50["settled_from"] == 50.0
-    still_rising = recorder.stationarity(t, [1.0 + x for x in t], 100.0)
+    still_rising = producer.stationarity(t, [1.0 + x for x in t], 100.0)
     assert not still_rising["met"]
 
 
@@ -126,13 +125,13 @@ DAMAGES = {"flipped byte": flip_a_byte, "truncated": truncate, "no metadata": dr
 @pytest.mark.parametrize("damage", list(DAMAGES))
 def test_a_damaged_recording_is_refused_by_name_and_regenerated(tmp_path, damage, capfd):
     cfg = tiny(tmp_path)
-    path = recorder.ensure_recording(cfg, progress=False)
+    path = producer.ensure_recording(cfg, progress=False)
     DAMAGES[damage](path)
     with pytest.raises(CorruptRecording, match=re.escape(path.name)) as error:
         read_recording(path)
     assert "\n" not in str(error.value)
     capfd.readouterr()
-    assert recorder.ensure_recording(cfg, progress=False) == path
+    assert producer.ensure_recording(cfg, progress=False) == path
     err = capfd.readouterr().err
     assert err.startswith("warning: recording") and path.name in err and "regenerating" in err
     read_recording(path)  # intact again
@@ -141,21 +140,21 @@ def test_a_damaged_recording_is_refused_by_name_and_regenerated(tmp_path, damage
 
 def test_outside_the_lock_a_recording_being_written_is_left_alone(tmp_path):
     cfg = tiny(tmp_path)
-    path = recorder.ensure_recording(cfg, progress=False)
+    path = producer.ensure_recording(cfg, progress=False)
     drop_metadata(path)  # as between writing the .pt and its .json
-    assert not recorder.is_intact(path, recorder.recording_key(cfg), repair=False)
+    assert not producer.is_intact(path, producer.recording_key(cfg), repair=False)
     assert path.exists()
 
 
 def test_a_recording_of_another_key_in_its_place_is_refused_and_regenerated(tmp_path, capfd):
     cfg, other = tiny(tmp_path), tiny(tmp_path, seed=1)
-    path, other_path = (recorder.ensure_recording(c, progress=False) for c in (cfg, other))
+    path, other_path = (producer.ensure_recording(c, progress=False) for c in (cfg, other))
     shutil.copy(other_path, path)
     shutil.copy(metadata_path(other_path), metadata_path(path))
     with pytest.raises(ConfigError, match=r"^flow.seed=0 is not allowed: the recording"):
-        read_recording(path, expected_key=recorder.recording_key(cfg))
+        read_recording(path, expected_key=producer.recording_key(cfg))
     capfd.readouterr()
-    recorder.ensure_recording(cfg, progress=False)
+    producer.ensure_recording(cfg, progress=False)
     err = capfd.readouterr().err
     assert path.name in err and "regenerating" in err
     assert read_recording(path)["key"]["seed"] == 0
@@ -164,13 +163,13 @@ def test_a_recording_of_another_key_in_its_place_is_refused_and_regenerated(tmp_
 def test_a_forced_recording_path_must_match_the_config(produced, tmp_path):
     cfg, path = produced
     forced = replace(cfg, recording_path=str(path), cache_dir=str(tmp_path / "unused"))
-    assert recorder.ensure_recording(forced) == path
+    assert producer.ensure_recording(forced) == path
     with pytest.raises(ConfigError, match=r"^flow.ra=1000000.0 is not allowed: the recording"):
-        recorder.ensure_recording(replace(forced, ra=1e6))
+        producer.ensure_recording(replace(forced, ra=1e6))
     with pytest.raises(ConfigError, match=r"^flow.aspect_ratio=1.0 is not allowed"):
-        recorder.ensure_recording(replace(forced, aspect_ratio=1.0))
+        producer.ensure_recording(replace(forced, aspect_ratio=1.0))
     with pytest.raises(ConfigError, match=r"^flow.recording_path='.*missing.pt' is not allowed"):
-        recorder.ensure_recording(replace(forced, recording_path=str(tmp_path / "missing.pt")))
+        producer.ensure_recording(replace(forced, recording_path=str(tmp_path / "missing.pt")))
 
 
 def test_a_damaged_forced_recording_is_refused_not_regenerated(produced, tmp_path):
@@ -181,7 +180,7 @@ def test_a_damaged_forced_recording_is_refused_not_regenerated(produced, tmp_pat
     truncate(copy)
     size = copy.stat().st_size
     with pytest.raises(CorruptRecording, match=re.escape(str(copy))):
-        recorder.ensure_recording(replace(cfg, recording_path=str(copy)))
+        producer.ensure_recording(replace(cfg, recording_path=str(copy)))
     assert copy.stat().st_size == size
     with pytest.raises(CorruptRecording, match="truncated"):
         load_recording(copy)
@@ -191,17 +190,17 @@ def test_a_cache_folder_that_cannot_be_written_is_refused_by_name(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
     with pytest.raises(ConfigError, match=r"^flow.cache_dir='.*a_file/cache' is not allowed"):
-        recorder.ensure_recording(tiny(blocker / "cache"))
+        producer.ensure_recording(tiny(blocker / "cache"))
 
 
 # --------------------------------------------------------------------------------- restart
 def test_an_interrupted_recording_resumes_without_the_spinup(tmp_path, monkeypatch):
-    monkeypatch.setattr(recorder, "CHUNK_FF", 0.3)  # 4 chunks of <= 3 snapshots
-    reference = recorder.ensure_recording(tiny(tmp_path / "whole"), progress=False)
+    monkeypatch.setattr(producer, "CHUNK_FF", 0.3)  # 4 chunks of <= 3 snapshots
+    reference = producer.ensure_recording(tiny(tmp_path / "whole"), progress=False)
 
     cfg = tiny(tmp_path / "interrupted")
     calls = {"chunks": 0, "spinups": 0}
-    record_chunk, run_spinup = recorder._record_chunk, recorder.run_spinup
+    record_chunk, run_spinup = producer._record_chunk, producer.run_spinup
 
     def interrupted_after_two(*args):
         if calls["chunks"] == 2:
@@ -213,15 +212,15 @@ def test_an_interrupted_recording_resumes_without_the_spinup(tmp_path, monkeypat
         calls["spinups"] += 1
         return run_spinup(*args)
 
-    monkeypatch.setattr(recorder, "_record_chunk", interrupted_after_two)
-    monkeypatch.setattr(recorder, "run_spinup", counted_spinup)
+    monkeypatch.setattr(producer, "_record_chunk", interrupted_after_two)
+    monkeypatch.setattr(producer, "run_spinup", counted_spinup)
     with pytest.raises(KeyboardInterrupt):
-        recorder.ensure_recording(cfg, progress=False)
+        producer.ensure_recording(cfg, progress=False)
     path = Path(cfg.cache_dir) / reference.name
     assert not path.exists() and (path.with_suffix(".partial") / "progress.json").exists()
 
     calls["chunks"] = -10  # no more interruptions: counts the chunks recorded from here
-    recorder.ensure_recording(cfg, progress=False)
+    producer.ensure_recording(cfg, progress=False)
     assert calls["spinups"] == 1  # the spin-up ran once, before the interruption
     assert calls["chunks"] == -10 + 2  # the two chunks left
     resumed, whole = read_recording(path), read_recording(reference)
@@ -230,9 +229,9 @@ def test_an_interrupted_recording_resumes_without_the_spinup(tmp_path, monkeypat
 
 
 def test_the_spinup_is_shared_by_recordings_of_different_length(tmp_path, monkeypatch):
-    recorder.ensure_recording(tiny(tmp_path), progress=False)
-    monkeypatch.setattr(recorder, "run_spinup", lambda *a: pytest.fail("spin-up ran again"))
-    recorder.ensure_recording(tiny(tmp_path, recording_duration=0.5), progress=False)
+    producer.ensure_recording(tiny(tmp_path), progress=False)
+    monkeypatch.setattr(producer, "run_spinup", lambda *a: pytest.fail("spin-up ran again"))
+    producer.ensure_recording(tiny(tmp_path, recording_duration=0.5), progress=False)
 
 
 # --------------------------------------------------------------------------------- processes
@@ -240,19 +239,19 @@ RACER = textwrap.dedent(
     """
     import sys, time
     from pathlib import Path
-    from migration.flows import recorder
-    from migration.flows.recorder import RecordedRayleighBenardConfig
+    from migration.flows.rayleigh_benard import RecordedRayleighBenardConfig
+    from migration.flows.rayleigh_benard import producer
 
-    produce = recorder.produce_recording
+    produce = producer.produce_recording
     def announced(*args):
         print("producing", flush=True)
         produce(*args)
-    recorder.produce_recording = announced
+    producer.produce_recording = announced
     go = Path(sys.argv[2])
     while not go.exists():
         time.sleep(0.01)
     cfg = RecordedRayleighBenardConfig(**eval(sys.argv[1]))
-    print(recorder.ensure_recording(cfg, progress=False), flush=True)
+    print(producer.ensure_recording(cfg, progress=False), flush=True)
     """
 )
 

@@ -10,8 +10,7 @@ from torchrl.envs.utils import check_env_specs
 
 from migration.checks import ConfigError
 from migration.envs import MigrationEnv, TaskParams
-from migration.flows.recorder import RecordedRayleighBenardConfig
-from migration.flows.recording import RecordedFlow
+from migration.flows.rayleigh_benard import RecordedFlow, RecordedRayleighBenardConfig
 
 S, NY, NX, INTERVAL = 3, 4, 8, 0.5  # snapshots, nodes across H and L, free-fall times
 H = 1.0 / NY  # node spacing

@@ -17,7 +17,7 @@ from torch import Tensor
 
 from migration.flows.base import Flow
 from migration.flows.lbm import RayleighBenardSolver
-from migration.flows.recording import RecordedFlow, downsample
+from migration.flows.rayleigh_benard.reader import RecordedFlow, downsample
 
 
 class LiveFlow(Flow):
