@@ -1,7 +1,7 @@
 # python -m migration.record [flow.recording_duration=200 flow.stored_resolution=64 ...]
 # Finds or produces the recorded Rayleigh-Benard flow of `flow` in flow.cache_dir
 # (docs/recording.md); every flow field is typed and documented in
-# migration/flows/recording.py (RecordedRayleighBenardConfig).
+# migration/flows/rayleigh_benard/config.py (RecordedRayleighBenardConfig).
 defaults:
   - flow: rayleigh_benard
   - _self_

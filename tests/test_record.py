@@ -2,7 +2,7 @@
 
 from migration.flows.rayleigh_benard import metadata_path
 from tests.conftest import run_in_process
-from tests.flows.rayleigh_benard.test_producer import TINY_OVERRIDES
+from tests.flows.rayleigh_benard.helpers import TINY_OVERRIDES
 
 
 def test_record_app_writes_the_recording_then_reuses_it(tmp_path):

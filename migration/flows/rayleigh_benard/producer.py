@@ -1,11 +1,10 @@
-"""The recorded Rayleigh-Benard flow's config and its producer.
+"""Finding, or producing, the recorded Rayleigh-Benard flow of a config.
 
-Finds, or produces, the recorded Rayleigh-Benard flow of a config
-(:class:`RecordedRayleighBenardConfig`): runs the lattice
-Boltzmann solver from the conductive state through ``flow.spinup`` free-fall times, then
-stores ``u``, ``v`` and ``T`` (free-fall units, downsampled to ``flow.stored_resolution``
-nodes across H, as ``flow.stored_dtype``) every ``flow.interval`` for
-``flow.recording_duration``. The recording ``<name>.pt`` and its metadata ``<name>.json`` go
+For a config (:class:`~migration.flows.rayleigh_benard.config.RecordedRayleighBenardConfig`)
+this runs the lattice Boltzmann solver from the conductive state through ``flow.spinup``
+free-fall times, then stores ``u``, ``v`` and ``T`` (free-fall units, downsampled to
+``flow.stored_resolution`` nodes across H, as ``flow.stored_dtype``) every ``flow.interval``
+for ``flow.recording_duration``. The recording ``<name>.pt`` and its metadata ``<name>.json`` go
 into ``flow.cache_dir``; ``<name>`` ends in a hash of the key (every setting that determines
 the numbers), so a recording is produced once and then found.
 
@@ -22,8 +21,12 @@ Robustness:
   corrupt ``flow.recording_path`` is refused.
 
 The spin-up is past its transient when the kinetic energy has stopped drifting: see
-:func:`stationarity`. The metadata also holds the interpolation error of the stored
-recording against the solver's full field (:func:`interpolation_error`).
+:mod:`migration.flows.rayleigh_benard.stationarity`. The metadata also holds the
+interpolation error of the stored recording against the solver's full field
+(:mod:`migration.flows.rayleigh_benard.interpolation_check`).
+
+A ``cfg`` here is a ``RecordedRayleighBenardConfig``, typed ``Any``: its module imports this
+one (for its ``build``), so this one cannot import it back.
 """
 
 from __future__ import annotations
@@ -37,7 +40,6 @@ import tempfile
 import time
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -48,160 +50,31 @@ from torch import Tensor
 from tqdm import tqdm
 
 from migration.atomic import write_json_atomic
-from migration.checks import ConfigError, require
+from migration.checks import ConfigError
 from migration.flows.base import Flow
 from migration.flows.lbm import RayleighBenardSolver
-from migration.flows.lbm.rb_schema import RayleighBenardConfig, validate
-from migration.flows.rayleigh_benard.live import LiveFlow
-from migration.flows.rayleigh_benard.reader import (
+from migration.flows.rayleigh_benard.cache_files import (
     STORED_DTYPES,
     CorruptRecording,
-    RecordedFlow,
-    downsample,
     key_name,
-    load_recording,
     metadata_path,
-    read_recording,
     read_verified,
     recording_key,
     recording_name,
     spinup_key,
     write_verified,
 )
-
-MAX_SNAPSHOTS = 1_000_000
-UNITS = ("lattice", "free_fall")
-MODES = ("recorded", "live")
-
-
-# --------------------------------------------------------------------------------- config
-@dataclass
-class RecordedRayleighBenardConfig(RayleighBenardConfig):
-    """The paper's Rayleigh-Benard flow (Sec. IV), recorded once and read back.
-
-    The solver fields are those of :class:`RayleighBenardConfig`; ``python -m
-    migration.simulate`` ignores the recording fields below. Times in free-fall units.
-    """
-
-    mach: float = 0.2  # the simulate default: free-fall velocity / lattice sound speed
-    spinup: float = 100.0  # free-fall times run from the conductive start before recording
-    interval: float = 0.1  # free-fall times between snapshots
-    recording_duration: float = 200.0  # free-fall times recorded (snapshots at 0..duration)
-    stored_resolution: int = 64  # nodes across H in the stored fields (resolution / even k)
-    stored_dtype: str = "float16"  # "float16" or "float32"
-    cache_dir: str = "outputs/recordings"  # where recordings are found or produced
-    recording_path: str | None = None  # a recording file to use instead; its key must match
-    # "recorded": agents read the recording; "live": they ride the solver as it steps, all
-    # agents sharing one flow (migration.flows.rayleigh_benard.live; meant for a GPU,
-    # flow.device=cuda)
-    mode: str = "recorded"
-    # The unit of the velocities and times the agent sees (env.propel_max, dt, t_max, ...):
-    # "lattice" reads them as the paper does, in lattice units of a solver run at lattice_mach
-    # (velocity unit k U with k = lattice_mach / sqrt(3), time unit H / (k U)); "free_fall" in
-    # free-fall units (k = 1). The recording itself is always stored in free-fall units.
-    units: str = "lattice"
-    lattice_mach: float = 0.1  # the authors' Mach number, for units=lattice
-
-    def check(self, prefix: str = "flow") -> None:
-        """Raise :class:`ConfigError` naming the first field out of range."""
-        validate(self)
-
-        def finite_in(name: str, low: float, high: float, allowed: str) -> None:
-            value = getattr(self, name)
-            ok = isinstance(value, int | float) and math.isfinite(value) and low <= value <= high
-            require(ok, f"{prefix}.{name}", value, allowed)
-
-        finite_in("spinup", 0.0, 1e5, "a finite number of free-fall times in [0, 1e5]")
-        finite_in("recording_duration", 1e-9, 1e5, "a finite number of free-fall times in (0, 1e5]")
-        finite_in(
-            "interval", 1e-9, self.recording_duration, "a finite time in (0, recording_duration]"
-        )
-        intervals = self.recording_duration / self.interval
-        require(
-            abs(intervals - round(intervals)) < 1e-6 * max(1.0, intervals)
-            and round(intervals) < MAX_SNAPSHOTS,
-            f"{prefix}.recording_duration",
-            self.recording_duration,
-            f"a whole number (< {MAX_SNAPSHOTS}) of intervals of {self.interval}",
-        )
-        steps_per_interval = self.interval * self.resolution / (self.mach * 3**-0.5)
-        require(
-            steps_per_interval >= 1,
-            f"{prefix}.interval",
-            self.interval,
-            f"at least one lattice step ({1 / steps_per_interval * self.interval:.3g})",
-        )
-        factor = self.resolution / self.stored_resolution if self.stored_resolution > 0 else 0
-        nx = self.shape[1]
-        require(
-            isinstance(self.stored_resolution, int)
-            and 2 <= self.stored_resolution <= self.resolution
-            and factor == int(factor)
-            and (factor == 1 or factor % 2 == 0)
-            and nx % int(factor) == 0,
-            f"{prefix}.stored_resolution",
-            self.stored_resolution,
-            f"resolution={self.resolution} divided by 1 or an even whole number that also "
-            f"divides the {nx} nodes across L",
-        )
-        require(
-            self.stored_dtype in STORED_DTYPES,
-            f"{prefix}.stored_dtype",
-            self.stored_dtype,
-            f"one of {sorted(STORED_DTYPES)}",
-        )
-        require(
-            isinstance(self.cache_dir, str) and self.cache_dir.strip() != "",
-            f"{prefix}.cache_dir",
-            self.cache_dir,
-            "a folder path",
-        )
-        require(
-            self.recording_path is None or str(self.recording_path).strip() != "",
-            f"{prefix}.recording_path",
-            self.recording_path,
-            "null or a recording file (.pt)",
-        )
-        require(self.units in UNITS, f"{prefix}.units", self.units, f"one of {sorted(UNITS)}")
-        finite_in("lattice_mach", 1e-6, 0.3, "a Mach number in (0, 0.3]")
-        require(self.mode in MODES, f"{prefix}.mode", self.mode, f"one of {sorted(MODES)}")
-
-    @property
-    def velocity_scale(self) -> float:
-        """``k``: the agent's velocity unit over the free-fall velocity (see ``units``)."""
-        return self.lattice_mach / math.sqrt(3) if self.units == "lattice" else 1.0
-
-    @property
-    def time_span(self) -> float | None:
-        """The recording's duration in the agent's time unit, ``recording_duration / k``; None
-        for a live flow, which runs as long as the agents do."""
-        return self.recording_duration / self.velocity_scale if self.mode == "recorded" else None
-
-    @property
-    def snapshots(self) -> int:
-        """Number of stored snapshots, at times ``0, interval, ..., recording_duration``."""
-        return round(self.recording_duration / self.interval) + 1
-
-    def build(self, device: str | torch.device = "cpu", progress: bool = True) -> Flow:
-        """Find or produce the recording (:func:`ensure_recording`), load it; in live mode, the
-        solver after its (cached) spin-up as a :class:`LiveFlow`."""
-        if self.mode == "live":
-            return live_flow(self, progress)
-        path = ensure_recording(self, progress=progress)
-        return load_recording(path, self.velocity_scale, device, expected_key=recording_key(self))
-
+from migration.flows.rayleigh_benard.interpolation_check import interpolation_error
+from migration.flows.rayleigh_benard.live import LiveFlow
+from migration.flows.rayleigh_benard.reader import RecordedFlow, downsample, read_recording
+from migration.flows.rayleigh_benard.stationarity import SAMPLED, stationarity, window_means
 
 CHUNK_FF = 10.0  # free-fall times of snapshots per chunk file: the unit of a restart
 SPINUP_SAMPLE_FF = 0.5  # free-fall times between samples of the observables in the spin-up
-STATIONARY_WINDOW_FF = 10.0  # length of the windows whose mean kinetic energy is compared
-STATIONARY_TOLERANCE = 0.05  # relative distance of a window mean from the reference mean
-REFERENCE_WINDOW_FF = 20.0  # the reference: the mean over the last 20 free-fall times
-ERROR_POINTS = 4096  # random points per probe of the interpolation error
-SAMPLED = ("nusselt_hot", "nusselt_cold", "nusselt_volume", "reynolds", "kinetic_energy")
 
 
 # --------------------------------------------------------------------------------- public
-def live_flow(cfg: RecordedRayleighBenardConfig, progress: bool = True) -> Flow:
+def live_flow(cfg: Any, progress: bool = True) -> Flow:
     """The solver of ``cfg`` brought to the end of its spin-up (cached like a recording's),
     as a flow the agents ride as it steps."""
     cfg.check()
@@ -212,7 +85,7 @@ def live_flow(cfg: RecordedRayleighBenardConfig, progress: bool = True) -> Flow:
     return LiveFlow(solver, cfg.velocity_scale, cfg.stored_resolution)
 
 
-def ensure_recording(cfg: RecordedRayleighBenardConfig, progress: bool = True) -> Path:
+def ensure_recording(cfg: Any, progress: bool = True) -> Path:
     """Find or produce the recording of ``cfg``; return the path of its verified ``.pt`` file.
 
     With ``cfg.recording_path`` set, that file is verified and its key checked against ``cfg``
@@ -298,7 +171,7 @@ def _lock(path: Path, progress: bool) -> Iterator[None]:
 
 
 # --------------------------------------------------------------------------------- produce
-def produce_recording(cfg: RecordedRayleighBenardConfig, path: Path, progress: bool) -> None:
+def produce_recording(cfg: Any, path: Path, progress: bool) -> None:
     """Spin up (or load the cached spin-up), record the snapshots chunk by chunk into
     ``<name>.partial/`` (resuming what is there), then write ``path`` and its metadata."""
     partial = path.with_suffix(".partial")
@@ -322,7 +195,7 @@ def produce_recording(cfg: RecordedRayleighBenardConfig, path: Path, progress: b
     shutil.rmtree(partial, ignore_errors=True)
 
 
-def _fresh_progress(cfg: RecordedRayleighBenardConfig, spinup: dict[str, Any]) -> dict[str, Any]:
+def _fresh_progress(cfg: Any, spinup: dict[str, Any]) -> dict[str, Any]:
     return {
         "key": recording_key(cfg),
         "spinup": spinup,
@@ -335,9 +208,7 @@ def _fresh_progress(cfg: RecordedRayleighBenardConfig, spinup: dict[str, Any]) -
     }
 
 
-def _resume(
-    cfg: RecordedRayleighBenardConfig, partial: Path, solver: RayleighBenardSolver
-) -> dict[str, Any] | None:
+def _resume(cfg: Any, partial: Path, solver: RayleighBenardSolver) -> dict[str, Any] | None:
     """The progress of an interrupted recording, its solver state loaded; None if none usable."""
     progress_file = partial / "progress.json"
     if not progress_file.is_file():
@@ -356,9 +227,7 @@ def _resume(
     return state
 
 
-def ensure_spinup(
-    cfg: RecordedRayleighBenardConfig, solver: RayleighBenardSolver, cache: Path, bar: tqdm
-) -> dict[str, Any]:
+def ensure_spinup(cfg: Any, solver: RayleighBenardSolver, cache: Path, bar: tqdm) -> dict[str, Any]:
     """Bring ``solver`` to the end of the spin-up, from the cache if it is there (verified);
     otherwise run it and cache it. Returns the spin-up's metadata (stationarity, wall-clock)."""
     if cfg.spinup == 0:
@@ -392,9 +261,7 @@ def _cached_spinup(state_path: Path, meta_path: Path, key: dict[str, Any]) -> di
     return meta
 
 
-def run_spinup(
-    cfg: RecordedRayleighBenardConfig, solver: RayleighBenardSolver, bar: tqdm
-) -> dict[str, Any]:
+def run_spinup(cfg: Any, solver: RayleighBenardSolver, bar: tqdm) -> dict[str, Any]:
     """Run the solver to ``cfg.spinup``, sampling the observables every ``SPINUP_SAMPLE_FF``."""
     started = time.perf_counter()
     samples: dict[str, list[float]] = {name: [] for name in ("time", *SAMPLED)}
@@ -427,50 +294,8 @@ def _append_sample(samples: dict[str, list[float]], solver: RayleighBenardSolver
         samples[name].append(observed[name])
 
 
-def stationarity(times: list[float], kinetic_energy: list[float], spinup: float) -> dict:
-    """When the spin-up's transient ended, from its kinetic-energy time series.
-
-    The large-scale circulation builds up slowly after the first plumes: the kinetic energy
-    ``<|u|^2>/2`` is the slowest observable to settle (Nu only fluctuates about its mean).
-    The reference is its mean over the last ``REFERENCE_WINDOW_FF`` free-fall times; the
-    transient is over at ``t*``, the start of the earliest ``STATIONARY_WINDOW_FF`` window
-    (counted back from the end) from which on every window's mean lies within
-    ``STATIONARY_TOLERANCE`` of the reference. The criterion is *met* when at least one whole
-    window before the reference interval already agrees, i.e. ``t* <= spinup - 30``.
-    """
-    reference = _window_mean(times, kinetic_energy, spinup - REFERENCE_WINDOW_FF, spinup)
-    windows, settled_from = [], spinup
-    end = spinup
-    while end - STATIONARY_WINDOW_FF >= -1e-9:
-        mean = _window_mean(times, kinetic_energy, end - STATIONARY_WINDOW_FF, end)
-        within = abs(mean - reference) <= STATIONARY_TOLERANCE * abs(reference)
-        windows.append({"from": end - STATIONARY_WINDOW_FF, "to": end, "kinetic_energy": mean})
-        if not within:
-            break
-        settled_from = end - STATIONARY_WINDOW_FF
-        end -= STATIONARY_WINDOW_FF
-    met = settled_from <= spinup - REFERENCE_WINDOW_FF - STATIONARY_WINDOW_FF + 1e-9
-    return {
-        "met": met,
-        "settled_from": settled_from,
-        "reference_kinetic_energy": reference,
-        "windows": windows[::-1],
-        "rule": (
-            f"the mean kinetic energy of every {STATIONARY_WINDOW_FF:g}-ff window after "
-            f"t*={settled_from:g} lies within {STATIONARY_TOLERANCE:.0%} of its mean over the "
-            f"last {REFERENCE_WINDOW_FF:g} ff; met when t* <= spin-up - "
-            f"{REFERENCE_WINDOW_FF + STATIONARY_WINDOW_FF:g}"
-        ),
-    }
-
-
-def _window_mean(times: list[float], values: list[float], start: float, end: float) -> float:
-    inside = [v for t, v in zip(times, values, strict=True) if start - 1e-9 < t <= end + 1e-9]
-    return statistics.fmean(inside) if inside else math.nan
-
-
 def record_chunks(
-    cfg: RecordedRayleighBenardConfig,
+    cfg: Any,
     solver: RayleighBenardSolver,
     partial: Path,
     state: dict[str, Any],
@@ -492,7 +317,7 @@ def record_chunks(
 
 
 def _record_chunk(
-    cfg: RecordedRayleighBenardConfig,
+    cfg: Any,
     solver: RayleighBenardSolver,
     first: int,
     count: int,
@@ -558,9 +383,7 @@ def _save_chunk(
 
 
 # --------------------------------------------------------------------------------- write
-def write_recording(
-    cfg: RecordedRayleighBenardConfig, path: Path, partial: Path, state: dict[str, Any]
-) -> dict[str, Any]:
+def write_recording(cfg: Any, path: Path, partial: Path, state: dict[str, Any]) -> dict[str, Any]:
     """Join the chunks into ``path`` and write its metadata (the JSON marks it complete)."""
     started = time.perf_counter()
     chunks = [read_verified(partial / record["file"], record) for record in state["chunks"]]
@@ -614,65 +437,3 @@ def _mean_std(samples: dict[str, list[float]], names: Iterable[str]) -> dict[str
         name: {"mean": statistics.fmean(samples[name]), "std": statistics.pstdev(samples[name])}
         for name in names
     }
-
-
-def window_means(samples: dict[str, list[float]], spinup: float, duration: float) -> dict:
-    """Means of the observables over consecutive ``STATIONARY_WINDOW_FF`` windows of the
-    recording (times since its start), and the relative drift of the kinetic energy from the
-    first window to the last: how stationary the recorded flow is."""
-    times = [t - spinup for t in samples["time"]]
-    count = max(1, math.floor(duration / STATIONARY_WINDOW_FF + 1e-9))
-    width = duration / count
-    windows = []
-    for k in range(count):
-        start, end = k * width, (k + 1) * width
-        means = {name: _window_mean(times, samples[name], start, end) for name in SAMPLED}
-        windows.append({"from": start, "to": end, **means})
-    energy = [w["kinetic_energy"] for w in windows]
-    mean = statistics.fmean(samples["kinetic_energy"])
-    return {"windows": windows, "kinetic_energy_drift": (energy[-1] - energy[0]) / mean}
-
-
-def interpolation_error(
-    stored: RecordedFlow, probes: list[dict[str, Any]], u_rms: float, interval: float
-) -> dict[str, Any]:
-    """Error of the stored recording against the solver's full-resolution field.
-
-    For each probe (the solver's field at snapshot ``s`` or at ``s + 1/2`` interval),
-    ``ERROR_POINTS`` uniformly random points of the domain are read from the stored recording
-    at that time and from the probe field (bilinear on the full lattice, same wall treatment).
-    Reported: ``|u_stored - u_full|`` as RMS, 99th percentile and maximum over the points, as a
-    fraction of ``u_rms``; the same for ``T`` in units of the wall difference; separately at
-    snapshot times (spatial downsampling and the stored dtype only) and half-way between
-    (plus the linear interpolation in time).
-    """
-    if not probes:
-        return {}
-    reference = RecordedFlow(
-        torch.stack([p["velocity"] for p in probes]),
-        torch.stack([p["temperature"] for p in probes]),
-        torch.arange(len(probes), dtype=torch.float64),
-    )
-    generator = torch.Generator().manual_seed(0)
-    result: dict[str, Any] = {"points_per_probe": ERROR_POINTS, "u_rms": u_rms}
-    for label, fraction in (("at_snapshots", 0.0), ("between_snapshots", 0.5)):
-        chosen = [i for i, p in enumerate(probes) if p["fraction"] == fraction]
-        if not chosen:
-            continue
-        frame = torch.tensor(chosen).float().repeat_interleave(ERROR_POINTS)  # [P M]
-        snapshot = torch.tensor([probes[i]["snapshot"] for i in chosen])
-        t_stored = ((snapshot + fraction) * interval).repeat_interleave(ERROR_POINTS)
-        pos = torch.rand(frame.numel(), 2, generator=generator) * torch.tensor(
-            [stored.length, stored.height]
-        )
-        du = (stored.velocity(pos, t_stored) - reference.velocity(pos, frame)).norm(dim=-1)
-        dtemp = (stored.temperature(pos, t_stored) - reference.temperature(pos, frame)).abs()
-        result[label] = {
-            "probes": len(chosen),
-            "velocity_rms": float(du.square().mean().sqrt()) / u_rms,
-            "velocity_p99": float(du.quantile(0.99)) / u_rms,
-            "velocity_max": float(du.max()) / u_rms,
-            "temperature_rms": float(dtemp.square().mean().sqrt()),
-            "temperature_p99": float(dtemp.quantile(0.99)),
-        }
-    return result

@@ -17,33 +17,19 @@ import torch
 from migration.checks import ConfigError
 from migration.flows.lbm import RayleighBenardSolver
 from migration.flows.rayleigh_benard import RecordedRayleighBenardConfig, producer
-from migration.flows.rayleigh_benard.reader import (
+from migration.flows.rayleigh_benard.cache_files import (
     CorruptRecording,
+    metadata_path,
+    recording_key,
+)
+from migration.flows.rayleigh_benard.reader import (
     RecordedFlow,
     downsample,
     load_recording,
-    metadata_path,
     read_recording,
 )
 from tests.conftest import ROOT
-
-# A recording of seconds: a 16 x 32 lattice, 1 free-fall time of spin-up, 11 snapshots.
-TINY = dict(
-    ra=1e4,
-    resolution=16,
-    aspect_ratio=2.0,
-    mach=0.2,
-    compile=False,
-    spinup=1.0,
-    recording_duration=1.0,
-    interval=0.1,
-    stored_resolution=8,
-)
-TINY_OVERRIDES = [f"flow.{name}={str(value).lower()}" for name, value in TINY.items()]
-
-
-def tiny(cache: Path, **overrides) -> RecordedRayleighBenardConfig:
-    return RecordedRayleighBenardConfig(**{**TINY, "cache_dir": str(cache), **overrides})
+from tests.flows.rayleigh_benard.helpers import TINY, tiny
 
 
 @pytest.fixture(scope="module")
@@ -88,22 +74,6 @@ def test_a_present_recording_is_found_not_produced_again(produced, monkeypatch):
     assert isinstance(flow, RecordedFlow) and flow.snapshots == 11
 
 
-def test_downsampling_keeps_the_value_at_each_coarse_node():
-    y, x = torch.meshgrid(torch.arange(8) + 0.5, torch.arange(16) + 0.5, indexing="ij")
-    linear = 3 * x - 2 * y  # exact under bilinear interpolation
-    coarse = downsample(linear, 4)
-    yc, xc = torch.meshgrid(4 * (torch.arange(2) + 0.5), 4 * (torch.arange(4) + 0.5), indexing="ij")
-    torch.testing.assert_close(coarse, 3 * xc - 2 * yc)
-
-
-def test_the_spinup_criterion_finds_where_the_kinetic_energy_settles():
-    t = [0.5 * k for k in range(1, 201)]  # a spin-up of 100 free-fall times
-    settles_at_50 = producer.stationarity(t, [min(x, 50.0) for x in t], 100.0)
-    assert settles_at_50["met"] and settles_at_50["settled_from"] == 50.0
-    still_rising = producer.stationarity(t, [1.0 + x for x in t], 100.0)
-    assert not still_rising["met"]
-
-
 # --------------------------------------------------------------------------------- damage
 def flip_a_byte(path: Path) -> None:
     data = bytearray(path.read_bytes())
@@ -142,7 +112,7 @@ def test_outside_the_lock_a_recording_being_written_is_left_alone(tmp_path):
     cfg = tiny(tmp_path)
     path = producer.ensure_recording(cfg, progress=False)
     drop_metadata(path)  # as between writing the .pt and its .json
-    assert not producer.is_intact(path, producer.recording_key(cfg), repair=False)
+    assert not producer.is_intact(path, recording_key(cfg), repair=False)
     assert path.exists()
 
 
@@ -152,7 +122,7 @@ def test_a_recording_of_another_key_in_its_place_is_refused_and_regenerated(tmp_
     shutil.copy(other_path, path)
     shutil.copy(metadata_path(other_path), metadata_path(path))
     with pytest.raises(ConfigError, match=r"^flow.seed=0 is not allowed: the recording"):
-        read_recording(path, expected_key=producer.recording_key(cfg))
+        read_recording(path, expected_key=recording_key(cfg))
     capfd.readouterr()
     producer.ensure_recording(cfg, progress=False)
     err = capfd.readouterr().err

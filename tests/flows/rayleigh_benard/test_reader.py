@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import math
-
 import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
-from migration.checks import ConfigError
 from migration.envs import MigrationEnv, TaskParams
-from migration.flows.rayleigh_benard import RecordedFlow, RecordedRayleighBenardConfig
+from migration.flows.rayleigh_benard import RecordedFlow
+from migration.flows.rayleigh_benard.reader import downsample
 
 S, NY, NX, INTERVAL = 3, 4, 8, 0.5  # snapshots, nodes across H and L, free-fall times
 H = 1.0 / NY  # node spacing
@@ -200,34 +198,9 @@ def test_check_env_specs_with_times_inside_the_recording(flow):
     assert float(rollout["next", "time"].max()) <= t_max + 1e-4 <= flow.duration
 
 
-# --------------------------------------------------------------------------------- config
-BAD_VALUES = [
-    ("spinup", -1.0),
-    ("spinup", math.nan),
-    ("interval", 0.0),
-    ("interval", math.inf),
-    ("recording_duration", 0.0),
-    ("recording_duration", 10.025),  # not a whole number of 0.05 intervals
-    ("stored_resolution", 96),  # 256 / 96 is not whole
-    ("stored_resolution", 512),  # finer than the lattice
-    ("stored_dtype", "int8"),
-    ("cache_dir", ""),
-    ("recording_path", ""),
-    ("units", "furlongs"),
-    ("lattice_mach", 0.0),
-    ("lattice_mach", math.nan),
-]
-
-
-@pytest.mark.parametrize(("field", "value"), BAD_VALUES, ids=[f"{f}={v}" for f, v in BAD_VALUES])
-def test_bad_recording_fields_are_refused_by_name(field, value):
-    cfg = RecordedRayleighBenardConfig(**{field: value})
-    with pytest.raises(ConfigError, match=f"^flow.{field}=") as error:
-        cfg.check()
-    assert "\n" not in str(error.value)
-
-
-def test_the_defaults_pass_and_count_their_snapshots():
-    cfg = RecordedRayleighBenardConfig()
-    cfg.check()
-    assert cfg.snapshots == round(cfg.recording_duration / cfg.interval) + 1
+def test_downsampling_keeps_the_value_at_each_coarse_node():
+    y, x = torch.meshgrid(torch.arange(8) + 0.5, torch.arange(16) + 0.5, indexing="ij")
+    linear = 3 * x - 2 * y  # exact under bilinear interpolation
+    coarse = downsample(linear, 4)
+    yc, xc = torch.meshgrid(4 * (torch.arange(2) + 0.5), 4 * (torch.arange(4) + 0.5), indexing="ij")
+    torch.testing.assert_close(coarse, 3 * xc - 2 * yc)
