@@ -27,7 +27,7 @@ import torch
 from torchrl.collectors import Collector
 
 from migration.bench.arguments import positive_int, positive_ints
-from migration.bench.records import Record, report
+from migration.bench.results import Record, command_line, emit
 from migration.envs import MigrationEnv, TaskParams
 from migration.flows.double_gyre import DoubleGyre
 
@@ -134,7 +134,7 @@ def main(argv: list[str] | None = None) -> None:
         for record in records[-3:]:
             print(record, flush=True)
     print()
-    report(records, args.json)
+    emit(records, args.json, command_line("env", argv))
 
 
 if __name__ == "__main__":

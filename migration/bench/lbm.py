@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 
 from migration.bench.arguments import positive_int, torch_device
-from migration.bench.records import Record, report
+from migration.bench.results import Record, command_line, emit
 from migration.flows.lbm.layout import PaddedLayout
 from migration.flows.lbm.solver import DTYPES
 from migration.flows.lbm.stencils import POPULATIONS_PER_NODE
@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--device", type=torch_device, default="cpu")
     parser.add_argument("--no-eager", action="store_true", help="skip the eager step")
     parser.add_argument(
-        "--quick", action="store_true", help="a 64 x 32 lattice, the eager step only (seconds)"
+        "--quick", action="store_true", help="a 64 x 32 lattice, the eager step only"
     )
     args = parser.parse_args(argv)
     if args.quick:
@@ -167,7 +167,7 @@ def main(argv: list[str] | None = None) -> None:
         Record(f"copy_bandwidth_state_sized_{state_mib}", bandwidth / 1e9, "GB/s"),
         Record(f"bandwidth_bound_{bytes_per_node}B_per_node_at_state_sized_copy", bound, "MLUPS"),
     ]
-    if not args.quick:  # the compiled steps take tens of seconds to compile
+    if not args.quick:  # the compiled steps compile first: left out of the quick form
         dram_bandwidth = copy_bandwidth(1 << 30, repeats=3, device=device)
         records.append(Record("copy_bandwidth_1GiB", dram_bandwidth / 1e9, "GB/s"))
         fused = compiled_fused_step(layout, dtype, device)
@@ -184,7 +184,7 @@ def main(argv: list[str] | None = None) -> None:
         f"threads: {torch.get_num_threads()}, device: {device}; bound = copy bandwidth on a "
         f"{state_bytes / 2**20:.1f} MiB state-sized buffer / {bytes_per_node} B per node update"
     )
-    report(records, args.json)
+    emit(records, args.json, command_line("lbm", argv))
 
 
 if __name__ == "__main__":

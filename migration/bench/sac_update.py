@@ -51,7 +51,7 @@ from migration.agents.sac import (
     make_update,
 )
 from migration.bench.arguments import positive_int, positive_ints
-from migration.bench.records import Record, report
+from migration.bench.results import Record, command_line, emit
 from migration.build import make_replay_buffer
 
 OBSERVATION_SIZE, ACTION_SIZE = 7, 2  # the double gyre's observation with the goal vector
@@ -262,7 +262,7 @@ def main(argv: list[str] | None = None) -> None:
                         print(record, flush=True)
                     records += group
     print()
-    report(records, args.json)
+    emit(records, args.json, command_line("sac", argv))
 
 
 if __name__ == "__main__":

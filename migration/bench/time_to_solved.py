@@ -17,8 +17,8 @@ split into them, plus ``startup_s`` (launch to the loop's start: imports, setup)
 
 Before the seeds, a warm-up training of one batch (``train/warmup_s``) puts the compiled update
 of the seeds' config into the compile cache, so that every seed loads it as every training
-after the first on a machine does; the first training with a config on a machine takes about
-20 s more (``--cold`` measures it: no warm-up).
+after the first on a machine does; the first training with a config on a machine compiles it
+(``--cold`` measures that: no warm-up).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from migration.bench.arguments import positive_seconds, seeds
-from migration.bench.records import Record, report
+from migration.bench.results import Record, command_line, emit
 from migration.run_folder import PHASES, RunFolder, read_evaluations
 
 # A training that runs in seconds and need not meet the bar (also the test suite's), to which
@@ -51,7 +51,7 @@ TINY_TRAINING = [
     "agent.hidden_sizes=[16,16]",
     "agent.batch_size=64",
     "agent.updates_per_frame=0.05",
-    "agent.compile=false",  # seconds of compiling for a few updates
+    "agent.compile=false",  # compiling would take longer than the few updates it runs
 ]
 QUICK_OVERRIDES = [*TINY_TRAINING, "train.total_frames=2048", "eval.figures=false"]
 
@@ -197,7 +197,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"seed {seed} {state} ({results[-1]['run_dir']})", flush=True)
     records += summary_records(results)
     print()
-    report(records, args.json)
+    emit(records, args.json, command_line("train", argv))
 
 
 if __name__ == "__main__":
