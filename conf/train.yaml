@@ -12,7 +12,7 @@ resume: null  # a run folder: continue it from checkpoints/last.pt
 
 train:
   # torch threads: MIGRATION_THREADS, which hydra.job.env_set below sets for each job from the
-  # launcher (schema.threads_per_job: the CPUs shared among the jobs running at once), else 2
+  # launcher (machine.threads_per_job: the CPUs shared among the jobs running at once), else 2
   threads: ${oc.decode:${oc.env:MIGRATION_THREADS,2}}
 
 hydra:

@@ -24,7 +24,9 @@ from tqdm import tqdm  # noqa: E402
 
 from migration import build, plots  # noqa: E402
 from migration.atomic import write_atomic  # noqa: E402
-from migration.evaluate import Evaluation, evaluate_actor  # noqa: E402
+from migration.metrics import Evaluation  # noqa: E402
+from migration.persistence import stored_config  # noqa: E402
+from migration.rollouts import evaluate_actor  # noqa: E402
 from migration.run_folder import CHECKPOINTS, RunFolder, RunFolderBusy  # noqa: E402
 
 DPI = 80  # 960 x 340 pixels a frame
@@ -119,14 +121,14 @@ def animate_run(
     if fps < 1 or max_frames < 2:
         raise ValueError(f"fps={fps} and max_frames={max_frames}: fps >= 1, max_frames >= 2")
     run = RunFolder(run_dir)
-    cfg = run.load_config()
-    final = run.final_checkpoint(cfg)
+    cfg = stored_config(run)
+    final = run.final_checkpoint(cfg.train.stop_when_solved)
     checkpoint = checkpoint or final
     count = cfg.eval.episodes
     if episode is not None and not 0 <= episode < count:
         raise ValueError(f"--episode={episode} is not allowed: 0..{count - 1} (eval.episodes)")
     env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
-    evaluation = evaluate_actor(env, run.load_policy(cfg, env, checkpoint))
+    evaluation = evaluate_actor(env, build.load_policy(cfg, env, run.checkpoint(checkpoint)))
     episode = evaluation.best if episode is None else episode
     fig, anim = make_animation(
         evaluation, episode, cfg.env.dt, max_frames, cfg.flow.has_temperature

@@ -1,9 +1,11 @@
 """Everything a run builds from its config, each in one place: the flow, the task, the training
-and evaluation environments, the networks, the replay buffer and the collector."""
+and evaluation environments, the networks (and a trained policy from its checkpoint), the replay
+buffer and the collector."""
 
 from __future__ import annotations
 
 from dataclasses import fields
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -14,6 +16,7 @@ from torchrl.data.postprocs import MultiStep
 from migration import schema
 from migration.agents.replay import PrioritizedSampler
 from migration.agents.sac import SACConfig, make_actor, make_qvalue
+from migration.checkpoint import load_checkpoint, load_state
 from migration.envs import MigrationEnv, TaskParams
 from migration.flows import Flow
 
@@ -46,7 +49,7 @@ def make_eval_env(cfg: schema.TrainConfig, flow: Flow, copies: int = 1) -> Migra
     and destinations (``env.start_box``, ``env.goal_box``) releases each at its own pair of
     :func:`evaluation_pairs` with the seed ``eval.pairs_seed + 1``. With ``copies`` > 1 the
     E episodes are repeated that many times, agent ``c*E + e`` as agent ``e`` (one evaluation
-    per policy snapshot: :func:`migration.evaluate.evaluate_snapshots`)."""
+    per policy snapshot: :func:`migration.rollouts.evaluate_snapshots`)."""
     count = cfg.eval.episodes
     has_boxes = cfg.env.start_box is not None or cfg.env.goal_box is not None
     pairs = evaluation_pairs(cfg, flow, count, cfg.eval.pairs_seed + 1) if has_boxes else None
@@ -141,6 +144,13 @@ def make_networks(cfg: SACConfig, env: MigrationEnv, device: str) -> tuple[Any, 
         cfg.critic_layer_norm,
     )
     return actor.to(device), qvalue.to(device)
+
+
+def load_policy(cfg: schema.TrainConfig, env: MigrationEnv, path: Path) -> Any:
+    """The actor of the checkpoint at ``path``, built for ``cfg`` and sized for ``env``."""
+    actor, _ = make_networks(cfg.agent, env, cfg.device)
+    load_state(actor, load_checkpoint(path)["actor"], path)
+    return actor
 
 
 def make_replay_buffer(cfg: SACConfig, device: str) -> TensorDictReplayBuffer:

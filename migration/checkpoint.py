@@ -1,6 +1,6 @@
-"""The training state, saved and restored together; checkpoints and the on-disk replay buffer,
-written atomically, read without running code and verified against what was recorded when they
-were written.
+"""Checkpoints and the on-disk replay buffer: written atomically, read without running code and
+verified against what was recorded when they were written. What a checkpoint holds and where it
+goes in a run folder is :mod:`migration.persistence`'s.
 
 A checkpoint is a ``torch.save`` of plain containers of tensors and numbers, loaded back with
 ``torch.load(weights_only=True)``, which refuses any pickled object that is not one of those;
@@ -13,56 +13,29 @@ repaired. Checkpoints written before these records existed load unverified.
 from __future__ import annotations
 
 import hashlib
-import math
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
-from omegaconf import OmegaConf
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict
 from torchrl.data import TensorDictReplayBuffer
-from torchrl.objectives import SACLoss, SoftUpdate
 
-from migration.agents.sac import policy_network
 from migration.atomic import write_atomic
-from migration.envs import MigrationEnv
-
-if TYPE_CHECKING:
-    from migration.run_folder import RunFolder
+from migration.checks import DamagedFileError, one_line
 
 CHECKPOINT_FORMAT = "migration-checkpoint-v1"
 DIGEST = "content_sha256"  # a checkpoint's digest of its own content (absent in older ones)
 
 
-# What last.pt holds besides its format and digest (best.pt and solved.pt hold a policy).
-TRAINING_STATE_KEYS = (
-    "actor",
-    "loss",
-    "optimizers",
-    "progress",
-    "rng",
-    "env_state",
-    "buffer",
-    "observation_size",
-)
-
-
-class CheckpointError(ValueError):
+class CheckpointError(DamagedFileError):
     """A file that is not one of our checkpoints, one that does not match what was recorded
     when it was written, or one from another configuration."""
 
 
 def checkpoint_step(step: str) -> None:
-    """Marks the end of each step of a checkpoint's write sequence (:meth:`TrainingState.save`);
-    does nothing. A fault-injection test replaces it to kill the process right there."""
-
-
-def one_line(error: BaseException) -> str:
-    """``"<type>: <first line of the message>"``, at most 200 characters of it."""
-    text = str(error).strip()
-    return f"{type(error).__name__}: {text.splitlines()[0][:200] if text else ''}"
+    """Marks the end of each step of a checkpoint's write sequence
+    (:meth:`migration.persistence.TrainingState.save`); does nothing. A fault-injection test
+    replaces it to kill the process right there."""
 
 
 # --------------------------------------------------------------------- verified content
@@ -218,98 +191,3 @@ def load_buffer(buffer: TensorDictReplayBuffer, directory: Path, saved: dict[str
         buffer.extend(data.clone())
     buffer.writer.load_state_dict(saved["writer"])
     buffer.sampler.load_state_dict(saved.get("sampler", {}))  # none before prioritized replay
-
-
-@dataclass
-class Progress:
-    """Counters of a training run; saved in every checkpoint."""
-
-    frames: int = 0  # environment frames collected (agent steps)
-    updates: int = 0  # gradient updates taken
-    updates_owed: float = 0.0  # fractional updates carried to the next batch
-    best_return: float = -math.inf  # best evaluation return so far (best.pt)
-    first_solved: int | None = None  # frames when the first policy to meet `solved` was taken
-    last_eval: int = 0  # frames at the last evaluation
-    last_checkpoint: int = 0  # frames at the last checkpoint
-
-
-@dataclass
-class TrainingState:
-    """Everything a checkpoint saves and restores: the networks (inside the loss), their
-    optimisers, the agents in flight with their random generator, the replay buffer and the
-    counters."""
-
-    actor: Any
-    loss: SACLoss
-    target_updater: SoftUpdate
-    optimizers: dict[str, torch.optim.Optimizer]
-    update: Callable[[TensorDictBase], TensorDictBase]  # one gradient step on a replay batch
-    env: MigrationEnv
-    buffer: TensorDictReplayBuffer
-    progress: Progress = field(default_factory=Progress)
-
-    def save(self, run: RunFolder, config: Any) -> None:
-        """Write ``checkpoints/last.pt`` with its replay buffer, in an order a kill cannot break:
-        the buffer into a folder of a fresh name (never the live one), then the one atomic
-        rename of ``last.pt`` that commits both, then the removal of the older buffers. A kill
-        before the rename leaves the previous checkpoint whole; what it wrote is removed at the
-        next start (:meth:`RunFolder.discard_beyond_checkpoint`)."""
-        frames = self.progress.frames
-        for name, param in self.loss.named_parameters():
-            if not torch.isfinite(param).all():
-                raise CheckpointError(f"parameter {name} is not finite at frame {frames}")
-        buffer_dir = run.new_buffer_dir(frames)
-        saved_buffer = save_buffer(self.buffer, buffer_dir)
-        checkpoint_step("buffer written")
-        save_checkpoint(
-            run.last,
-            {
-                "actor": self.actor.state_dict(),
-                "loss": self.loss.state_dict(),
-                "optimizers": {k: opt.state_dict() for k, opt in self.optimizers.items()},
-                "progress": asdict(self.progress) | {"last_checkpoint": frames},
-                "rng": {"torch": torch.get_rng_state(), "env": self.env.generator.get_state()},
-                "env_state": self.env.running_state().to_dict(),
-                "buffer": {"dir": buffer_dir.name, **saved_buffer},
-                "observation_size": self.env.observation_size,
-                "config": OmegaConf.to_container(OmegaConf.structured(config)),
-                "hydra_files": run.hydra_files(),
-            },
-        )
-        checkpoint_step("last.pt committed")
-        self.progress.last_checkpoint = frames
-        run.remove_buffers_except(buffer_dir)
-        checkpoint_step("old buffers removed")
-
-    def restore(self, run: RunFolder) -> torch.Tensor:
-        """Load ``checkpoints/last.pt`` back, every file verified first, then discard what a
-        killed run wrote beyond it; returns the torch RNG state to set once the collector is
-        built (its construction draws random numbers)."""
-        saved = load_checkpoint(run.last)
-        missing = [key for key in TRAINING_STATE_KEYS if key not in saved]
-        if missing:
-            raise CheckpointError(f"{run.last} is not a training state: it has no {missing}")
-        if saved["observation_size"] != self.env.observation_size:
-            raise CheckpointError(
-                f"the checkpoint's observation has {saved['observation_size']} entries, "
-                f"this configuration's {self.env.observation_size}"
-            )
-        load_state(self.actor, saved["actor"], run.last)
-        load_state(self.loss, saved["loss"], run.last)
-        optimizers = one_adam_state(saved["optimizers"])
-        for key, opt in self.optimizers.items():
-            load_state(opt, optimizers[key], run.last)
-        self.env.generator.set_state(saved["rng"]["env"])
-        self.env.restore(TensorDict(saved["env_state"], batch_size=self.env.batch_size))
-        buffer_dir = run.checkpoints / saved["buffer"]["dir"]
-        load_buffer(self.buffer, buffer_dir, saved["buffer"])
-        self.progress = Progress(**saved["progress"])
-        run.discard_beyond_checkpoint(self.progress.frames, buffer_dir)
-        return saved["rng"]["torch"]
-
-    def save_policy(self, path: Path, metrics: dict[str, Any], snapshot: TensorDictBase) -> None:
-        """``best.pt`` or ``solved.pt``: the actor with the parameters of ``snapshot``
-        (:func:`migration.agents.sac.policy_snapshot`), and the evaluation that chose it."""
-        with snapshot.to_module(policy_network(self.actor)):
-            actor = self.actor.state_dict()
-        save_checkpoint(path, {"actor": actor, "metrics": metrics})

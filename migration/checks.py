@@ -1,4 +1,5 @@
-"""The one error for a configuration value out of range, shared by every entry point."""
+"""The errors of refused input, shared by every entry point: a configuration value out of range,
+a damaged file of a run folder; and the one-line form of an error's message."""
 
 from __future__ import annotations
 
@@ -9,6 +10,17 @@ from typing import Any
 
 class ConfigError(ValueError):
     """A configuration value outside its allowed range; the one-line message names the field."""
+
+
+class DamagedFileError(ValueError):
+    """A file of a run folder that does not parse, or does not match what was recorded when it
+    was written; the message names the file. Refused, never repaired."""
+
+
+def one_line(error: BaseException) -> str:
+    """``"<type>: <first line of the message>"``, at most 200 characters of it."""
+    text = str(error).strip()
+    return f"{type(error).__name__}: {text.splitlines()[0][:200] if text else ''}"
 
 
 def require(ok: bool, key: str, value: Any, allowed: str) -> None:

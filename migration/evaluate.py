@@ -1,4 +1,4 @@
-"""Evaluation: deterministic rollouts of a policy from the task's start, against the naive agent.
+"""``python -m migration.evaluate``: evaluate a training run's policy against the naive agent.
 
 ``python -m migration.evaluate <run dir>`` evaluates the policy a training run ended on
 (``checkpoints/solved.pt`` when it stopped at the bar, else ``best.pt``) and writes
@@ -10,356 +10,35 @@ trained in (any ``flow.*`` field but ``flow.name``; ``eval.*`` fields too, e.g. 
 into ``<run dir>/eval-flow.A=0.12``; its metrics record ``evaluated_in`` and ``trained_flow``.
 
 A run with ``eval.pairs`` > 0 is evaluated over that many held-out origin-destination pairs
-(:func:`evaluate_pairs`): the metrics, ``pairs.csv`` (a row per pair) and Fig-traj_and_ecompare.
+(:func:`migration.rollouts.evaluate_pairs`): the metrics, ``pairs.csv`` (a row per pair) and
+Fig-traj_and_ecompare. The rollouts are :mod:`migration.rollouts`', the metrics
+:mod:`migration.metrics`'.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import io
-import math
-import statistics
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
-import torch
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import OverrideType
 from hydra.errors import HydraException
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
-from tensordict import TensorDictBase
-from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from migration import build, schema
-from migration.agents.naive import naive_trajectory, trajectory_energies
-from migration.agents.sac import SnapshotPolicy, policy_snapshot
 from migration.atomic import write_json_atomic, write_text_atomic
 from migration.cases import cases
 from migration.checks import ConfigError, require
-from migration.envs import ARRIVED, OUTCOME_NAMES, MigrationEnv
-from migration.flows import Flow
-from migration.run_folder import CHECKPOINTS, RunFolder, RunFolderBusy, read_episodes
-
-Trajectory = dict[str, Any]  # see rollout_smart and naive_trajectory
-
-
-def angle_correlation(
-    u_propel: torch.Tensor, u_fluid: torch.Tensor, reference: torch.Tensor | None = None
-) -> float:
-    """Cross-correlation C of theta_propel and theta_fluid along a trajectory (paper eq. 9).
-
-    Eq. 9 is Pearson's correlation of two angles, so its value depends on where the angles wrap
-    around: a route heading along the branch cut scatters its angles between -pi and pi. The
-    angles are measured from ``reference`` (a direction ``[2]``; evaluation passes the direction
-    from start to goal) and wrapped to (-pi, pi], which puts the cut behind the migration and
-    makes C the same when the whole task is rotated or mirrored. ``reference=None`` measures
-    them from the +x axis, as ``atan2(v, u)``.
-
-    Args:
-        u_propel, u_fluid: velocities ``[K, 2]``.
-    """
-    ref = u_fluid.new_tensor([1.0, 0.0]) if reference is None else reference.to(u_fluid)
-
-    def angle_from_reference(u: torch.Tensor) -> torch.Tensor:  # [K], in (-pi, pi]
-        cross = ref[0] * u[:, 1] - ref[1] * u[:, 0]
-        return torch.atan2(cross, u @ ref).double()
-
-    theta_p, theta_f = angle_from_reference(u_propel), angle_from_reference(u_fluid)
-    dp, df = theta_p - theta_p.mean(), theta_f - theta_f.mean()
-    denom = dp.square().mean().sqrt() * df.square().mean().sqrt()
-    return float((dp * df).mean() / denom) if denom > 0 else float("nan")
-
-
-def circular_correlation(u_propel: torch.Tensor, u_fluid: torch.Tensor) -> float:
-    """Circular correlation of theta_propel and theta_fluid (Jammalamadaka & SenGupta 2001).
-
-    ``sum sin(a - a_bar) sin(b - b_bar) / sqrt(sum sin^2(a - a_bar) sum sin^2(b - b_bar))``
-    with ``a_bar``, ``b_bar`` the circular means: it depends on no reference direction, is
-    +1 for identical angle series, -1 for mirrored ones, unchanged when both are rotated.
-
-    Args:
-        u_propel, u_fluid: velocities ``[K, 2]``.
-    """
-    a = torch.atan2(u_propel[:, 1], u_propel[:, 0]).double()
-    b = torch.atan2(u_fluid[:, 1], u_fluid[:, 0]).double()
-    sa = torch.sin(a - torch.atan2(a.sin().sum(), a.cos().sum()))
-    sb = torch.sin(b - torch.atan2(b.sin().sum(), b.cos().sum()))
-    denom = (sa.square().sum() * sb.square().sum()).sqrt()
-    return float((sa * sb).sum() / denom) if denom > 0 else float("nan")
-
-
-@torch.no_grad()
-def rollout_smart(env: MigrationEnv, actor) -> list[Trajectory]:
-    """Deterministic episodes of ``actor``, one per agent of ``env`` (all released at its start).
-
-    Returns one dict per episode: the trajectory (``time`` ``[K+1]``, ``position`` ``[K+1, 2]``,
-    ``fluid_velocity``, ``propel_velocity`` ``[K, 2]``, ``E_propel``, ``E_total`` ``[K+1]``),
-    its ``return``, ``outcome`` name, ``arrived`` flag, ``release_time`` (its flow-time
-    offset) and its ``start`` and ``goal`` ``[2]``.
-    """
-    max_steps = math.ceil(env.task.t_max / env.task.dt - 1e-6)
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        data = rollout_until_all_done(env, actor, max_steps)
-    episodes = []
-    for i in range(env.num_agents):  # a handful of evaluation episodes, for bookkeeping only
-        ep = data[i]
-        done = ep["next", "done"].squeeze(-1)
-        k = int(done.nonzero()[0]) + 1 if done.any() else done.numel()  # steps until first done
-        ep = ep[:k]
-        trajectory = trajectory_energies(
-            torch.cat([ep["time"][:1, 0], ep["next", "time"][:, 0]]),
-            torch.cat([ep["position"][:1], ep["next", "position"]]),
-            ep["next", "fluid_velocity"],
-            ep["next", "propel_velocity"],
-            env.task.dt,
-        )
-        outcome = int(ep["next", "outcome"][-1])
-        trajectory.update(
-            {
-                "return": float(ep["next", "reward"].sum()),
-                "outcome": OUTCOME_NAMES[outcome],
-                "arrived": outcome == ARRIVED,
-                "action_finite": bool(torch.isfinite(ep["action"]).all()),
-                "release_time": float(ep["flow_time_offset"][0, 0]),
-                "start": ep["position"][0],
-                "goal": ep["goal"][0],
-            }
-        )
-        episodes.append(trajectory)
-    return episodes
-
-
-def rollout_until_all_done(env: MigrationEnv, policy, max_steps: int) -> TensorDictBase:
-    """The steps ``[N, K]`` of all N agents of ``env`` from its reset, until every agent has
-    been done at least once, or for ``max_steps``.
-
-    An agent's steps after its first done are not read, so it steps on with the others, where
-    TorchRL's ``env.rollout(break_when_all_done=True)`` would keep it still by merging each of
-    its steps with its last one (``torch.where`` over the whole step: up to a third
-    of an evaluation's time); the steps up to each agent's first done are the same to the bit.
-    """
-    tensordict = env.reset()
-    steps = []
-    done_once = torch.zeros(env.batch_size, dtype=torch.bool, device=env.device)  # [N]
-    for _ in range(max_steps):
-        tensordict = env.step(policy(tensordict))
-        steps.append(tensordict)
-        done_once |= tensordict["next", "done"].squeeze(-1)
-        if done_once.all():
-            break
-        tensordict = step_mdp(tensordict)  # the next step's input: its "next" entries
-    return torch.stack(steps, dim=env.batch_dims)
-
-
-@dataclass
-class Evaluation:
-    """A policy's evaluation episodes, their naive twins and the metrics over them."""
-
-    flow: Flow
-    start: tuple[float, float]
-    goal: tuple[float, float]
-    smart: list[Trajectory]
-    naive: list[Trajectory]  # the naive agent of each smart episode (same release, same time)
-    metrics: dict[str, Any]
-
-    @property
-    def best(self) -> int:
-        """The episode with the highest return (the paper's single best trajectory)."""
-        return max(range(len(self.smart)), key=lambda i: self.smart[i]["return"])
-
-
-def evaluate_policy(env: MigrationEnv, actor) -> Evaluation:
-    """Metrics of a policy (the keys of ``eval/metrics.json``) over the episodes of ``env``.
-
-    ``env`` holds one agent per evaluation episode, every one released at ``env.task.start``
-    (each at its own flow time), or each at its own origin-destination pair. Energies are
-    compared only where the smart agent arrived: the naive agent is defined by the same arrival
-    time, so an episode that does not arrive has no energy ratio (all energy figures are None
-    when none arrives).
-    """
-    return evaluation_of(env, rollout_smart(env, actor))
-
-
-def evaluate_actor(env: MigrationEnv, actor) -> Evaluation:
-    """:func:`evaluate_policy` of a trained actor (:func:`migration.agents.sac.make_actor`),
-    through :class:`SnapshotPolicy` as every evaluation of one is: the evaluation of a snapshot
-    during training and that of the same policy saved and loaded agree to the bit."""
-    return evaluate_snapshots(env, actor, [policy_snapshot(actor)])[0]
-
-
-def evaluate_snapshots(env: MigrationEnv, actor, snapshots: list) -> list[Evaluation]:
-    """:func:`evaluate_policy` of each of S parameter snapshots of ``actor``
-    (:func:`migration.agents.sac.policy_snapshot`), all in one rollout.
-
-    ``env`` holds S times the E episodes of one evaluation (``make_eval_env(..., copies=S)``),
-    snapshot s acting for agents ``s*E .. (s+1)*E - 1``; each evaluation is, to the bit, the one
-    the snapshot gets alone (S = 1) on E agents (tests/test_snapshots.py).
-    """
-    smart = rollout_smart(env, SnapshotPolicy(actor, snapshots))
-    e = len(smart) // len(snapshots)  # episodes per evaluation
-    return [evaluation_of(env, smart[s * e : (s + 1) * e]) for s in range(len(snapshots))]
-
-
-def evaluation_of(env: MigrationEnv, smart: list[Trajectory]) -> Evaluation:
-    """The :class:`Evaluation` of the smart episodes ``smart`` (from :func:`rollout_smart` in
-    ``env``): their naive twins and the metrics over them."""
-    if not all(ep["action_finite"] for ep in smart):
-        raise FloatingPointError("the policy produced NaN or infinite actions; no metrics written")
-    naive = [
-        naive_trajectory(
-            env.flow,
-            ep["start"],
-            ep["goal"],
-            float(ep["time"][-1]),
-            env.task.dt,
-            ep["release_time"],
-        )
-        for ep in smart
-    ]
-    arrived = [i for i, ep in enumerate(smart) if ep["arrived"]]
-
-    def final(trajectories: list[Trajectory], key: str) -> list[float]:
-        return [float(trajectories[i][key][-1]) for i in arrived]
-
-    ratios = [
-        s / n for s, n in zip(final(smart, "E_propel"), final(naive, "E_propel"), strict=True)
-    ]
-    metrics = {
-        "episodes": len(smart),
-        "success_rate": len(arrived) / len(smart),
-        "arrival_time": _mean(final(smart, "time")),
-        "E_propel_smart": _mean(final(smart, "E_propel")),
-        "E_propel_naive": _mean(final(naive, "E_propel")),
-        "energy_ratio": _mean(ratios),
-        "energy_ratio_median": statistics.median(ratios) if ratios else None,
-        "energy_ratio_quartiles": _quartiles(ratios),
-        "E_total_smart": _mean(final(smart, "E_total")),
-        "E_total_naive": _mean(final(naive, "E_total")),
-        "angle_correlation": _mean(
-            [  # angles from each episode's start-to-goal direction [2]
-                angle_correlation(ep["propel_velocity"], ep["fluid_velocity"], heading(ep))
-                for ep in smart
-            ]
-        ),
-        "angle_correlation_lab_frame": _mean(
-            [angle_correlation(ep["propel_velocity"], ep["fluid_velocity"]) for ep in smart]
-        ),
-        "angle_correlation_circular": _mean(
-            [circular_correlation(ep["propel_velocity"], ep["fluid_velocity"]) for ep in smart]
-        ),
-        "return": _mean([ep["return"] for ep in smart]),
-        "outcomes": [ep["outcome"] for ep in smart],
-        "release_times": [ep["release_time"] for ep in smart],
-    }
-    best = max(smart, key=lambda ep: ep["return"])  # Evaluation.best, drawn with its own points
-    start, goal = tuple(best["start"].tolist()), tuple(best["goal"].tolist())
-    return Evaluation(env.flow, start, goal, smart, naive, metrics)
-
-
-def heading(episode: Trajectory) -> torch.Tensor:
-    """The direction ``[2]`` from an episode's start to its goal (the reference of eq. 9)."""
-    return episode["goal"] - episode["start"]
-
-
-def _mean(values: list[float]) -> float | None:
-    return float(sum(values) / len(values)) if values else None
-
-
-def _quartiles(values: list[float]) -> list[float] | None:
-    if len(values) < 2:
-        return [values[0], values[0]] if values else None
-    q1, _, q3 = statistics.quantiles(values, n=4, method="inclusive")
-    return [q1, q3]
-
-
-def is_solved(metrics: dict[str, Any], solved) -> bool:
-    """Whether an evaluation meets the bar of ``solved`` (a :class:`SolvedConfig`): enough
-    releases arrive, early enough, with a median energy ratio and angle correlation in bounds."""
-    if not metrics["success_rate"] or metrics["success_rate"] < solved.min_success_rate:
-        return False
-    correlation = metrics["angle_correlation"]
-    return (
-        metrics["energy_ratio_median"] <= solved.max_energy_ratio
-        and correlation is not None
-        and correlation >= solved.min_angle_correlation
-        and metrics["arrival_time"] <= solved.max_arrival_time
-    )
-
-
-def evaluate_pairs(env: MigrationEnv, actor) -> Evaluation:
-    """:func:`evaluate_policy` over an ``env`` of one agent per origin-destination pair
-    (:func:`migration.build.make_pairs_eval_env`), with the metrics of the pairs added:
-    ``pairs``, the share where the smart agent spent less than the naive one, the spread of the
-    arrival times and energy ratios."""
-    evaluation = evaluate_actor(env, actor)
-    arrived = [i for i, ep in enumerate(evaluation.smart) if ep["arrived"]]
-    times = [float(evaluation.smart[i]["time"][-1]) for i in arrived]
-    ratios = [energy_ratio(evaluation, i) for i in arrived]
-    evaluation.metrics.update(
-        pairs=len(evaluation.smart),
-        smart_cheaper_share=_mean([float(r < 1) for r in ratios]),
-        arrival_time_median=statistics.median(times) if times else None,
-        arrival_time_quartiles=_quartiles(times),
-        energy_ratio_deciles=_deciles(ratios),
-    )
-    return evaluation
-
-
-def energy_ratio(evaluation: Evaluation, i: int) -> float | None:
-    """E_propel of smart episode ``i`` over its naive twin's; None where it did not arrive."""
-    if not evaluation.smart[i]["arrived"]:
-        return None
-    return float(evaluation.smart[i]["E_propel"][-1] / evaluation.naive[i]["E_propel"][-1])
-
-
-def _deciles(values: list[float]) -> list[float] | None:
-    if len(values) < 2:
-        return None
-    return statistics.quantiles(values, n=10, method="inclusive")
-
-
-PAIR_COLUMNS = (
-    "pair",
-    "start_x",
-    "start_y",
-    "goal_x",
-    "goal_y",
-    "outcome",
-    "arrival_time",
-    "E_propel_smart",
-    "E_propel_naive",
-    "energy_ratio",
-    "return",
-)
-
-
-def pairs_csv(evaluation: Evaluation) -> str:
-    """A row per origin-destination pair (:data:`PAIR_COLUMNS`); the energies and the arrival
-    time are empty where the smart agent did not arrive (no naive twin to compare)."""
-    text = io.StringIO()
-    writer = csv.writer(text)
-    writer.writerow(PAIR_COLUMNS)
-    for i, ep in enumerate(evaluation.smart):
-        arrived = ep["arrived"]
-        writer.writerow(
-            [
-                i,
-                *(f"{float(v):.6g}" for v in (*ep["start"], *ep["goal"])),
-                ep["outcome"],
-                f"{float(ep['time'][-1]):.6g}" if arrived else "",
-                f"{float(ep['E_propel'][-1]):.6g}" if arrived else "",
-                f"{float(evaluation.naive[i]['E_propel'][-1]):.6g}" if arrived else "",
-                f"{energy_ratio(evaluation, i):.6g}" if arrived else "",
-                f"{ep['return']:.6g}",
-            ]
-        )
-    return text.getvalue()
-
+from migration.logs import read_episodes
+from migration.metrics import Evaluation, energy_ratio, pairs_csv
+from migration.persistence import stored_config
+from migration.rollouts import evaluate_actor, evaluate_pairs
+from migration.run_folder import CHECKPOINTS, RunFolder, RunFolderBusy
 
 # ------------------------------------------------------------------- evaluation in another flow
 EVALUATION_OVERRIDES = ("flow.", "eval.")  # what an evaluation may change of a run's config
@@ -422,11 +101,11 @@ def evaluate_run(
     evaluation is over that many held-out origin-destination pairs (:func:`evaluate_pairs`).
     """
     run = RunFolder(run_dir)
-    trained = run.load_config()
+    trained = stored_config(run)
     changes = parse_overrides(overrides)
     cfg = overridden_config(trained, changes) if changes else trained
     with run.writer_lock():
-        final = run.final_checkpoint(trained)
+        final = run.final_checkpoint(trained.train.stop_when_solved)
         checkpoint = checkpoint or final
         out = run.eval_dir(checkpoint, final)
         if changes:
@@ -434,10 +113,14 @@ def evaluate_run(
         flow = build.make_flow(cfg.flow)
         if cfg.eval.pairs > 0:
             env = build.make_pairs_eval_env(cfg, flow)
-            evaluation = evaluate_pairs(env, run.load_policy(cfg, env, checkpoint))
+            evaluation = evaluate_pairs(
+                env, build.load_policy(cfg, env, run.checkpoint(checkpoint))
+            )
         else:
             env = build.make_eval_env(cfg, flow)
-            evaluation = evaluate_actor(env, run.load_policy(cfg, env, checkpoint))
+            evaluation = evaluate_actor(
+                env, build.load_policy(cfg, env, run.checkpoint(checkpoint))
+            )
         extra = {"evaluated_in": changes, "trained_flow": asdict(trained.flow)} if changes else {}
         return write_evaluation(run, cfg, evaluation, out, checkpoint, extra)
 
@@ -462,7 +145,7 @@ def write_evaluation(
         write_text_atomic(out / "pairs.csv", pairs_csv(evaluation))
     if not cfg.eval.figures:
         return metrics
-    from migration import plots  # matplotlib takes 0.6 s to import: not at a training's start
+    from migration import plots  # matplotlib is imported only where figures are drawn
 
     if over_pairs:
         ratios = [energy_ratio(evaluation, i) for i in range(len(evaluation.smart))]

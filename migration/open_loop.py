@@ -24,7 +24,9 @@ from tqdm import tqdm
 from migration import build
 from migration.atomic import save_torch_atomic, write_text_atomic
 from migration.envs import MigrationEnv
-from migration.evaluate import evaluate_actor, evaluate_policy, write_evaluation
+from migration.evaluate import write_evaluation
+from migration.persistence import stored_config
+from migration.rollouts import evaluate_actor, evaluate_policy
 from migration.run_folder import BEST, RunFolder
 from migration.schedule_search import OpenLoopPolicy, SearchSettings, cross_entropy_search
 
@@ -34,14 +36,14 @@ def open_loop_reference(
 ) -> dict[str, Any]:
     """Search the run's best open-loop schedule; write and return its metrics."""
     run = RunFolder(run_dir)
-    cfg = run.load_config()
+    cfg = stored_config(run)
     torch.set_num_threads(cfg.train.threads)
     flow = build.make_flow(cfg.flow)
     eval_env = build.make_eval_env(cfg, flow)  # every agent released at the task's start
     task = eval_env.task
     initial = None
     if not from_scratch:
-        actor = run.load_policy(cfg, eval_env, BEST)
+        actor = build.load_policy(cfg, eval_env, run.checkpoint(BEST))
         policy_episode = evaluate_actor(eval_env, actor).smart[0]  # as best.pt was evaluated
         initial = policy_episode["propel_velocity"] / task.propel_max  # [K', 2] in [-1, 1]
     search_env = MigrationEnv(flow, task, settings.population, device=cfg.device, seed=cfg.seed)
@@ -91,7 +93,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(1) from None
     run = RunFolder(args.run_dir)
-    final = run.final_checkpoint(run.load_config())
+    final = run.final_checkpoint(stored_config(run).train.stop_when_solved)
     policy_metrics = run.metrics_json(run.eval_dir(final, final))
     policy = json.loads(policy_metrics.read_text()) if policy_metrics.is_file() else {}
     print(f"{'':>28s} {'open loop':>12s} {'policy':>12s}")

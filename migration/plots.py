@@ -17,7 +17,7 @@ from matplotlib.collections import LineCollection  # noqa: E402
 from migration.atomic import savefig_atomic  # noqa: E402
 from migration.flows.base import Flow  # noqa: E402
 
-Trajectory = dict[str, Any]  # as returned by migration.evaluate.rollout_smart / naive_trajectory
+Trajectory = dict[str, Any]  # as returned by migration.rollouts.rollout_smart / naive_trajectory
 
 
 def _grid_points(flow: Flow, nx: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

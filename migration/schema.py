@@ -10,7 +10,6 @@ case (:mod:`migration.cases`); the agent's beside the agent (:mod:`migration.age
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import ConfigKeyError
 
+from migration import machine
 from migration.agents.sac import SACConfig
 from migration.cases import cases, register_flows
 from migration.checks import ConfigError, require, require_finite
@@ -233,22 +233,6 @@ def run_dir(resume: str | None, fresh: str) -> str:
     return resume
 
 
-def threads_per_job(launcher: DictConfig) -> str:
-    """Torch threads of each training job (``MIGRATION_THREADS`` in conf/train.yaml), from
-    Hydra's launcher so that parallel jobs do not oversubscribe the cores: the CPUs a submitit
-    or Slurm job is given (``cpus_per_task``, else 1), this machine's CPUs shared among the jobs
-    joblib runs at once (``n_jobs``, -1 all CPUs, as joblib counts), else all of them (one job
-    at a time). A string: Hydra sets it as an environment variable of the job."""
-    cpus = len(os.sched_getaffinity(0))
-    if launcher.get("cpus_per_task"):
-        return str(launcher.cpus_per_task)
-    if "submitit" in str(launcher.get("_target_", "")):
-        return "1"
-    jobs = launcher.get("n_jobs") or 1
-    jobs = cpus + 1 + jobs if jobs < 0 else jobs
-    return str(max(cpus // max(jobs, 1), 1))
-
-
 def register() -> None:
     """Put the schemas into Hydra's ConfigStore (the yaml files in conf/ extend them).
 
@@ -256,7 +240,7 @@ def register() -> None:
     """
     # conf/train.yaml: a resumed run writes into its own folder, its Hydra files aside.
     OmegaConf.register_new_resolver("run_dir", run_dir, replace=True)
-    OmegaConf.register_new_resolver("threads_per_job", threads_per_job, replace=True)
+    OmegaConf.register_new_resolver("threads_per_job", machine.threads_per_job, replace=True)
     OmegaConf.register_new_resolver(
         "hydra_subdir", lambda resume: ".hydra/resumed" if resume else ".hydra", replace=True
     )
@@ -325,13 +309,13 @@ def validate(cfg: TrainConfig) -> None:
         require(torch.cuda.is_available(), "device", cfg.device, "'cpu': this torch has no CUDA")
     elif cfg.agent.compile:
         require(
-            cpp_compiler_found(),
+            machine.cpp_compiler_found(),
             "agent.compile",
             True,
             "a C++ compiler, which torch.compile on the CPU needs: none found (g++, or $CXX); "
             "train with agent.compile=false",
         )
-    need, have = replay_buffer_bytes(cfg), physical_memory_bytes()
+    need, have = replay_buffer_bytes(cfg), machine.physical_memory_bytes()
     require(
         need <= 0.8 * have,
         "agent.buffer_size",
@@ -346,18 +330,3 @@ def replay_buffer_bytes(cfg: TrainConfig) -> int:
     env = cfg.env
     observation = 5 + 2 * env.observe_goal + 2 * env.observe_phase + env.observe_temperature
     return cfg.agent.buffer_size * ((2 * observation + 2 + 1) * 4 + 3)
-
-
-def cpp_compiler_found() -> bool:
-    """Whether Inductor, torch.compile's CPU backend, finds the C++ compiler it builds with."""
-    from torch._inductor.cpp_builder import get_cpp_compiler
-
-    try:
-        get_cpp_compiler()
-    except Exception:  # InvalidCxxCompiler, or a platform's own check
-        return False
-    return True
-
-
-def physical_memory_bytes() -> int:
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")

@@ -43,7 +43,9 @@ from omegaconf import OmegaConf
 from tqdm import tqdm
 
 from migration.atomic import write_text_atomic
-from migration.run_folder import RunFolder, read_episodes, read_evaluations
+from migration.logs import read_episodes, read_evaluations
+from migration.persistence import stored_config
+from migration.run_folder import RunFolder
 
 METRIC_COLUMNS = (
     "success_rate",
@@ -216,7 +218,7 @@ def numeric_values(groups: list[dict[str, Any]], keys: list[str]) -> list:
 
 
 def training_curves(jobs: list[Job], rows: list[dict[str, Any]], keys: list[str]) -> dict:
-    """The training episodes (``run_folder.read_episodes``) of every job that logged any, by
+    """The training episodes (``logs.read_episodes``) of every job that logged any, by
     combination of the swept ``keys``."""
     curves: dict[str, list] = {}
     for row, job in zip(rows, jobs, strict=True):
@@ -293,7 +295,7 @@ def trajectory_panels(jobs: list[Job], rows: list[dict[str, Any]], keys: list[st
     median energy ratio (the first that finished, if none arrived), re-evaluated from its
     checkpoint; ``(title, flow, trajectory, start, goal)``."""
     from migration import build
-    from migration.evaluate import evaluate_actor
+    from migration.rollouts import evaluate_actor
 
     chosen = []
     for group in group_rows(rows, keys):
@@ -309,9 +311,11 @@ def trajectory_panels(jobs: list[Job], rows: list[dict[str, Any]], keys: list[st
     panels = []
     for title, job in tqdm(chosen, desc="trajectories", unit="job", leave=False):
         run = RunFolder(job.folder)
-        cfg = run.load_config()
+        cfg = stored_config(run)
         env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
-        evaluation = evaluate_actor(env, run.load_policy(cfg, env, job.metrics["checkpoint"]))
+        evaluation = evaluate_actor(
+            env, build.load_policy(cfg, env, run.checkpoint(job.metrics["checkpoint"]))
+        )
         smart = evaluation.smart[evaluation.best]
         title = f"{title} (seed {cfg.seed})"
         panels.append((title, evaluation.flow, smart, evaluation.start, evaluation.goal))

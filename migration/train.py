@@ -41,20 +41,13 @@ from migration.agents.sac import (
     set_learning_rate,
 )
 from migration.atomic import write_json_atomic
-from migration.checkpoint import CheckpointError, TrainingState
-from migration.checks import ConfigError, require
-from migration.evaluate import evaluate_run, evaluate_snapshots, is_solved
-from migration.run_folder import (
-    BEST,
-    PHASES,
-    SOLVED,
-    EpisodeLog,
-    EvaluationLog,
-    RunFolder,
-    RunFolderBusy,
-    final_checkpoint,
-    resumed_config,
-)
+from migration.checks import ConfigError, DamagedFileError, require
+from migration.evaluate import evaluate_run
+from migration.logs import PHASES, EpisodeLog, EvaluationLog
+from migration.metrics import is_solved
+from migration.persistence import TrainingState, put_back_hydra_files, resumed_config
+from migration.rollouts import evaluate_snapshots
+from migration.run_folder import BEST, SOLVED, RunFolder, RunFolderBusy, final_checkpoint
 
 # What the SAC loss reads from a transition; the rest of the tensordict is not stored.
 TRANSITION_KEYS = (
@@ -312,7 +305,7 @@ class Logs:
 
 
 class PhaseClock:
-    """Wall-clock seconds spent in each phase of the loop (:data:`run_folder.PHASES`): each
+    """Wall-clock seconds spent in each phase of the loop (:data:`logs.PHASES`): each
     ``lap(phase)`` books the time since the previous lap to ``phase``."""
 
     def __init__(self):
@@ -385,7 +378,13 @@ def main(cfg: DictConfig) -> dict[str, Any] | None:
             run.remove_if_unused()
             print(f"{stop}: stopped before any checkpoint; nothing to resume", file=sys.stderr)
         sys.exit(128 + stop.signum)
-    except (ConfigError, CheckpointError, TrainingError, RunFolderBusy, FileNotFoundError) as error:
+    except (
+        ConfigError,
+        DamagedFileError,
+        TrainingError,
+        RunFolderBusy,
+        FileNotFoundError,
+    ) as error:
         if debug:
             raise
         print(f"error: {error}", file=sys.stderr)
@@ -419,7 +418,7 @@ def checked_config(cfg: DictConfig, run: RunFolder) -> schema.TrainConfig:
             f"the output folder, not {run.root}: a resumed run writes into its own folder",
         )
     elif run.has_checkpoint():  # Hydra has written this start's .hydra/ files over the run's
-        put_back = run.put_back_hydra_files()
+        put_back = put_back_hydra_files(run)
         kept = "its .hydra/ files put back" if put_back else "its checkpoint kept no .hydra/"
         require(
             False,

@@ -27,7 +27,9 @@ from migration.checkpoint import (
     save_checkpoint,
     verify_file,
 )
-from migration.run_folder import RunFolder, read_evaluations
+from migration.logs import read_evaluations
+from migration.persistence import stored_config
+from migration.run_folder import RunFolder
 from tests.conftest import ROOT, TINY_TRAIN, run_in_process
 
 OLD_RUN = Path(__file__).parent / "fixtures" / "run_before_restructure"
@@ -222,11 +224,11 @@ def test_a_policy_of_other_network_sizes_is_refused_by_name(tiny_run, tmp_path):
     from migration import build
 
     run = RunFolder(copy_run(tiny_run, tmp_path))
-    cfg = run.load_config()
+    cfg = stored_config(run)
     cfg.agent.hidden_sizes = [8, 8]
     env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
     with pytest.raises(CheckpointError, match="does not fit this configuration"):
-        run.load_policy(cfg, env, "best.pt")
+        build.load_policy(cfg, env, run.checkpoint("best.pt"))
 
 
 # ------------------------------------------------------------------ a kill at every step
@@ -386,7 +388,7 @@ def test_a_policy_checkpoint_in_place_of_the_training_state_is_refused(tiny_run,
 
     run = copy_run(tiny_run, tmp_path)
     shutil.copy(run / "checkpoints" / "best.pt", run / "checkpoints" / "last.pt")
-    cfg = RunFolder(run).load_config()
+    cfg = stored_config(RunFolder(run))
     with pytest.raises(CheckpointError, match="is not a training state"):
         training.train(cfg, run, resume=True)
 

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from migration.agents.naive import naive_trajectory
-from migration.evaluate import angle_correlation, circular_correlation
+from migration.metrics import angle_correlation, circular_correlation
 from tests.test_env import UniformFlow
 
 
@@ -98,8 +98,8 @@ def test_naive_agent_against_a_uniform_current_pays_for_it():
 def test_a_policy_with_nan_actions_is_reported_not_scored():
     from migration.agents.sac import make_actor
     from migration.envs import MigrationEnv, TaskParams
-    from migration.evaluate import evaluate_policy
     from migration.flows import DoubleGyre
+    from migration.rollouts import evaluate_policy
 
     env = MigrationEnv(DoubleGyre(), TaskParams(), num_agents=1)
     actor = make_actor(env.observation_size, env.action_spec_unbatched, [8])
@@ -142,8 +142,8 @@ def test_the_evaluation_rollout_is_torchrls_up_to_each_agents_first_done():
 
     from migration.agents.sac import make_actor
     from migration.envs import MigrationEnv, TaskParams
-    from migration.evaluate import rollout_until_all_done
     from migration.flows import DoubleGyre
+    from migration.rollouts import rollout_until_all_done
 
     task = TaskParams(t_max=6.0, propel_max=0.5, random_start_fraction=1.0)
     env = MigrationEnv(DoubleGyre(), task, num_agents=16)

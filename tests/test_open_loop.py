@@ -5,7 +5,7 @@ import json
 import pytest
 import torch
 
-from migration.evaluate import evaluate_policy
+from migration.rollouts import evaluate_policy
 from migration.schedule_search import OpenLoopPolicy, SearchSettings, cross_entropy_search
 from tests.conftest import run_in_process
 from tests.test_env import UniformFlow, make_env

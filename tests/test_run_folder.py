@@ -12,14 +12,14 @@ import pytest
 import torch
 
 from migration.evaluate import evaluate_run
-from migration.run_folder import (
+from migration.logs import (
     EVALUATION_COLUMNS,
     EvaluationLog,
-    RunFolder,
     cut_tensorboard_events,
     read_evaluations,
-    remove_if_unused,
 )
+from migration.persistence import discard_beyond_checkpoint
+from migration.run_folder import RunFolder, remove_if_unused
 from tests.conftest import ROOT, run_in_process
 
 # A tiny double-gyre run (8 agents, 1536 frames, 8x8 networks) written by the code before the
@@ -184,7 +184,7 @@ def test_discard_beyond_checkpoint_removes_what_a_killed_process_left(tmp_path):
     with open(events, "ab") as file:
         file.write(b"\x10\x00\x00")  # a record cut short by the kill
 
-    run.discard_beyond_checkpoint(100, live)
+    discard_beyond_checkpoint(run, 100, live)
     assert not any(path.exists() for path in leftovers)
     assert run.buffer_dirs() == [live] and (live / "meta.json").is_file()
     assert scalar_steps(run.tensorboard_events) == list(range(0, 101, 10))
@@ -220,12 +220,12 @@ def test_remove_if_unused_keeps_a_folder_with_work_in_it(tmp_path):
     ],
 )  # fmt: skip
 def test_a_log_that_does_not_parse_is_refused_naming_the_line(tmp_path, log, text, line):
-    from migration.checkpoint import CheckpointError
-    from migration.run_folder import EpisodeLog
+    from migration.checks import DamagedFileError
+    from migration.logs import EpisodeLog
 
     path = tmp_path / log
     path.write_text(text)
-    with pytest.raises(CheckpointError, match=rf"{log} is damaged at line {line} "):
+    with pytest.raises(DamagedFileError, match=rf"{log} is damaged at line {line} "):
         if log == "episodes.csv":
             EpisodeLog(path).load(up_to_frame=10**9)
         else:

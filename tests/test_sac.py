@@ -14,17 +14,19 @@ from torch import nn
 from torchrl.data import Bounded
 
 from migration.agents import compile_cache
-from migration.agents.sac import (
-    SACConfig,
+from migration.agents.inductor_backend import (
     _inductor_decompositions,
     _update_decompositions,
+    update_backend,
+)
+from migration.agents.sac import (
+    SACConfig,
     learning_rate,
     make_actor,
     make_loss,
     make_optimizers,
     make_qvalue,
     make_update,
-    update_backend,
 )
 
 OBSERVATION_SIZE, BATCH = 7, 32

@@ -10,8 +10,9 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from migration import build
 from migration.agents.sac import SnapshotPolicy, make_actor, policy_network, policy_snapshot
-from migration.checkpoint import TrainingState, load_checkpoint
-from migration.evaluate import evaluate_snapshots
+from migration.checkpoint import load_checkpoint
+from migration.persistence import TrainingState, stored_config
+from migration.rollouts import evaluate_snapshots
 from migration.run_folder import RunFolder
 
 
@@ -70,7 +71,7 @@ def test_a_snapshots_action_is_torchrls_deterministic_tanh_normal_action_to_the_
 
 
 def test_copies_of_the_evaluation_env_repeat_its_releases_and_pairs(tiny_run):
-    cfg = RunFolder(tiny_run).load_config()
+    cfg = stored_config(RunFolder(tiny_run))
     cfg.eval.episodes, cfg.env.start_box, cfg.env.goal_box = 2, [1.2, 0.2, 1.8, 0.8], None
     flow = build.make_flow(cfg.flow)
     one, three = build.make_eval_env(cfg, flow), build.make_eval_env(cfg, flow, copies=3)
@@ -84,11 +85,11 @@ def test_each_snapshots_evaluation_is_its_own_evaluation_alone(tiny_run):
     """The metrics of a snapshot in the batched rollout are, to the bit, those of the snapshot
     evaluated alone, on the run's own task."""
     run = RunFolder(tiny_run)
-    cfg = run.load_config()
+    cfg = stored_config(run)
     cfg.env.t_max = 8.0  # long enough for some releases to arrive
     flow = build.make_flow(cfg.flow)
     alone_env = build.make_eval_env(cfg, flow)
-    actor = run.load_policy(cfg, alone_env, "best.pt")
+    actor = build.load_policy(cfg, alone_env, run.checkpoint("best.pt"))
     torch.manual_seed(1)
     snapshots = [policy_snapshot(actor), *nudged_snapshots(actor, 4, size=0.3)]
     batched = evaluate_snapshots(build.make_eval_env(cfg, flow, copies=5), actor, snapshots)

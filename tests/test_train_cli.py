@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from migration.checkpoint import load_checkpoint, verify_file
-from migration.run_folder import PHASES, read_evaluations
+from migration.logs import PHASES, read_evaluations
 from tests.conftest import ROOT, TINY_TRAIN, evaluation_columns, run_in_process
 
 METRIC_KEYS = {

@@ -1,12 +1,13 @@
 """A ``torch.compile``d function of a replay batch, traced once per machine and kept on disk.
 
-Tracing TorchRL's SACLoss through Dynamo takes most of the 10-15 s a compiled update costs
-before its first step (thousands of inlined TensorDict calls), and each call then checks
-about 3 900 guards on the loss module's structure (about 1 ms an update on a 2-core CPU).
+Tracing TorchRL's SACLoss through Dynamo is most of what a compiled update costs before its
+first step (thousands of inlined TensorDict calls), and each call then checks thousands of
+guards on the loss module's structure.
 :func:`compile_batch_function` instead compiles the function ahead of its first call
 (``torch.compile(...).aot_compile``), keeps only the guards on the batch's tensors and on
 torch's global state, and saves the result in :func:`cache_dir`. A later process with the same
-module, batch layout, code and software loads it in about 1.7 s.
+module, batch layout, code and software loads it instead of tracing it (the costs of both:
+docs/benchmarks.md).
 
 Dropping the guards on the module is safe because the compiled function belongs to one module
 for its whole life, and a saved one is loaded only where

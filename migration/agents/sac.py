@@ -12,7 +12,6 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torch import nn
-from torch._inductor import config as inductor_config
 from torchrl.data import TensorSpec
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
@@ -20,6 +19,7 @@ from torchrl.modules.distributions.utils import safetanh_noeps
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from migration.agents.compile_cache import compile_batch_function
+from migration.agents.inductor_backend import update_backend
 from migration.checks import require
 
 # The hidden layers' nonlinearity by name (SACConfig.activation).
@@ -56,16 +56,16 @@ class SACConfig:
     timeout_is_terminal: bool = True
     # How an update runs (none changes what it computes beyond float rounding; each is
     # deterministic for a seed on the CPU). Measured by `python -m migration.bench sac`.
-    # Adam's fused kernel, one pass over each parameter per step: 5-15 % faster updates at
-    # batch 256. Off by default: the rounding differs from plain Adam's, so a run takes another
-    # path, and seed 0 of the default config with it had not met the bar by 600k frames where
-    # plain Adam meets it at 440k (docs/benchmarks.md).
+    # Adam's fused kernel, one pass over each parameter per step. Off by default: its rounding
+    # differs from plain Adam's, so a run takes another path, and with it the default config
+    # met the bar later (docs/benchmarks.md).
     fused_adam: bool = False
-    # torch.compile the loss and its backward: 1.3-1.7x the eager update on a 2-core CPU, 6-13 s
-    # to compile. A compiled training takes another path than the eager one (other rounding,
-    # and another with each train.threads). conf/agent/sac.yaml turns it on: with prioritized
-    # replay and an evaluation every batch it met the bar on all five seeds with fewer updates
-    # at the median than the eager update (docs/benchmarks.md); agent=sac_paper stays eager.
+    # torch.compile the loss and its backward: faster updates after a compile kept on disk
+    # (docs/benchmarks.md). A compiled training takes another path than the eager one (other
+    # rounding, and another with each train.threads). conf/agent/sac.yaml turns it on: with
+    # prioritized replay and an evaluation every batch it met the bar on all five seeds with
+    # fewer updates at the median than the eager update (docs/benchmarks.md); agent=sac_paper
+    # stays eager.
     compile: bool = False
     # LayerNorm after each hidden Linear of the critics (before the activation; Ball et al.
     # 2023 use it to keep Q from diverging at large learning rates); the actor has none.
@@ -172,8 +172,8 @@ class SnapshotPolicy(nn.Module):
     stacked weights ``[S, out, in]`` and every other layer (the activations, the split into loc
     and scale) runs as it is. The action is the deterministic one of the actor's TanhNormal on
     [-1, 1] (``TanhNormal.deterministic_sample``: its safe tanh of the Normal's mean, ``loc``),
-    computed without building the distribution, which took about a fifth of a policy step; the
-    same to the bit (tests/test_snapshots.py). A snapshot's actions do not depend on S, to the
+    computed without building the distribution (a cost at every evaluation step); the same to
+    the bit (tests/test_snapshots.py). A snapshot's actions do not depend on S, to the
     bit, where they may differ from the actor's own ``nn.Linear`` in the last bit: so every
     evaluation of a trained actor runs through this module, S = 1 alone included
     (:func:`migration.evaluate.evaluate_actor`).
@@ -255,7 +255,7 @@ def make_loss(actor, qvalue, cfg: Any) -> tuple[SACLoss, SoftUpdate]:
     # SACLoss registers its target entropy as a buffer the first time it is read (its first
     # loss, or the first checkpoint's state_dict): read now, the module is the same from the
     # first update on, and a compiled update is traced once instead of again at the first
-    # checkpoint (6-7 s); the values and the state_dict are the same either way
+    # checkpoint; the values and the state_dict are the same either way
     _ = loss.target_entropy
     return loss, SoftUpdate(loss, tau=cfg.tau)
 
@@ -267,12 +267,12 @@ def make_optimizers(
     that order, by its name in checkpoints (``"sac"``).
 
     Adam's step acts on each parameter alone, so one Adam over all of them computes the steps
-    of one Adam each to the bit (tests/test_sac.py), in one call: 0.3 ms less an update than
-    three, most of it the fixed cost of a step (0.13 ms for the one-element ``log_alpha``).
+    of one Adam each to the bit (tests/test_sac.py), in one call: one fixed cost of a step
+    instead of three (which dominates the step of the one-element ``log_alpha``).
     ``fused`` (``SACConfig.fused_adam``) selects Adam's fused kernel, one pass over each
     parameter, instead of a kernel per operation. Those run over all parameters at once
     (``foreach``: the same step to the bit as one parameter at a time, torch's default on the
-    CPU, and 0.2 ms faster over the default's thirteen tensors on two threads).
+    CPU, and faster over the default's thirteen tensors).
     """
     parameters = [
         *loss.actor_network_params.flatten_keys().values(),
@@ -318,9 +318,10 @@ def make_update(
 
     Returns the detached losses, ``alpha`` and ``entropy`` (scalars). The target networks are
     not moved: the caller steps its ``SoftUpdate`` after each update. With ``cfg.compile`` the
-    loss and its backward run as ``torch.compile``d graphs (compiled on the first call, 10-17 s,
-    or loaded from an earlier compile, about 1.7 s); the optimiser steps stay eager (compiled,
-    Adam's steps round differently and were no faster: docs/benchmarks.md).
+    loss and its backward run as ``torch.compile``d graphs (compiled on the first call, or
+    loaded from an earlier compile: :mod:`migration.agents.compile_cache`); the optimiser steps
+    stay eager (compiled, Adam's steps round differently and were no faster:
+    docs/benchmarks.md).
     """
     if not cfg.compile:
         return functools.partial(sac_update, loss, optimizers)
@@ -353,83 +354,3 @@ def _compiled_total_loss(loss: SACLoss) -> Callable[[TensorDictBase], tuple]:
         return total, out.select(*LOGGED_KEYS).detach()
 
     return compile_batch_function(total_loss, loss, update_backend, name="loss")
-
-
-# ReLU's backward, which the compiled update keeps undecomposed (update_backend)
-RELU_BACKWARD = torch.ops.aten.threshold_backward.default
-
-
-def update_backend(graph: torch.fx.GraphModule, example_inputs: list) -> Callable:
-    """Inductor, the ``torch.compile`` backend, with two changes for the SAC update.
-
-    - The policy's noise is drawn from torch's own generator (``fallback_random``), as in the
-      eager update, so that ``seed`` decides it and a compiled update's losses and gradients
-      are the eager update's up to float rounding.
-    - ReLU's backward stays ``threshold_backward(grad, output)``, the kernel eager autograd
-      runs, instead of its decomposition ``where(output <= 0, 0, grad)``. Decomposed, the
-      partitioner keeps the bool mask ``output <= 0`` for the backward, and Inductor's store of
-      a bool tensor is slow on the CPU (docs/benchmarks.md); kept, it reads the float output,
-      which the next Linear's backward keeps anyway. The forward ReLU is still fused.
-      (AOTAutograd's ``aggressive_recomputation`` would spare the masks too, but it recomputes
-      the policy's random draws in the backward: the actor's gradients would come from other
-      noise than its loss.)
-    """
-    from torch._inductor.compile_fx import compile_fx  # 1.8 s to import: only to compile
-
-    _fall_back_to_eager_relu_backward()
-    with inductor_config.patch(fallback_random=True):
-        return compile_fx(graph, example_inputs, decompositions=_update_decompositions())
-
-
-def _fall_back_to_eager_relu_backward() -> None:
-    """Register eager ``threshold_backward`` as Inductor's kernel for ReLU's backward.
-
-    Left undecomposed, Inductor would make this fallback itself at the first compile, as for any
-    operator it has no lowering for, but with a check meant for torch's own CI: wherever the
-    environment variable ``CI`` is set (GitHub Actions sets it), an implicit fallback for an
-    operator that has a decomposition raises an AssertionError. Registered here, it is the same
-    fallback (eager's kernel, contiguous inputs as for an implicit fallback in a backward)
-    without the check.
-    """
-    from torch._inductor import lowering
-
-    if RELU_BACKWARD not in lowering.lowerings:
-        lowering.make_fallback(
-            RELU_BACKWARD,
-            layout_constraint=lowering.require_contiguous,
-            warn=False,
-            get_decomp_fn=_update_decompositions,
-        )
-
-
-class _Decompositions(dict):
-    """Decompositions by operator, which pickle as the names of their operators.
-
-    Inductor's graph cache keys on the pickled table, and some of its functions are C++
-    functions, which do not pickle: without this, Inductor would compile the update anew in
-    every process (4-7 s more). The names say which operators are decomposed, so that another
-    table keys other code; torch's version, also in the key, says how.
-    """
-
-    def __reduce__(self):
-        return _inductor_decompositions, (tuple(sorted(str(op) for op in self)),)
-
-
-def _inductor_decompositions(names: tuple[str, ...] | None = None) -> _Decompositions:
-    """Inductor's decompositions under ``fallback_random``: of the operators ``names``, else
-    all of them."""
-    from torch._inductor.decomposition import select_decomp_table
-
-    with inductor_config.patch(fallback_random=True):  # the table depends on it
-        table = select_decomp_table()
-    if names is not None:
-        wanted = set(names)
-        table = {op: f for op, f in table.items() if str(op) in wanted}
-    return _Decompositions(table)
-
-
-def _update_decompositions() -> _Decompositions:
-    """Inductor's decompositions under ``fallback_random``, less ReLU's backward's."""
-    table = _inductor_decompositions()
-    table.pop(RELU_BACKWARD, None)
-    return table

@@ -36,7 +36,8 @@ from typing import Any
 
 from migration.bench.arguments import positive_seconds, seeds
 from migration.bench.results import Record, command_line, emit
-from migration.run_folder import PHASES, RunFolder, read_evaluations
+from migration.logs import PHASES, read_evaluations
+from migration.run_folder import RunFolder
 
 # A training that runs in seconds and need not meet the bar (also the test suite's), to which
 # each user adds its train.total_frames.

@@ -31,8 +31,8 @@ class Case:
             it ``eval`` (how many releases), ``solved`` (the bar) and ``train`` (how often to
             evaluate).
         figures: ``figures(out, evaluation, episodes) -> list[Path]`` draws the paper's
-            figures of an evaluation (:class:`migration.evaluate.Evaluation`) into ``out``;
-            ``episodes`` are the training episodes (``run_folder.read_episodes``) or None.
+            figures of an evaluation (:class:`migration.metrics.Evaluation`) into ``out``;
+            ``episodes`` are the training episodes (``logs.read_episodes``) or None.
     """
 
     name: str

@@ -10,8 +10,8 @@ from migration.flows.double_gyre import DoubleGyreConfig
 
 def figures(out: Path, evaluation, episodes: dict | None) -> list[Path]:
     """Fig-DG_trajectory, -trajectory-compare, -energy-compare, _trajectory_with_prop_velocity
-    and, given the training episodes (``run_folder.read_episodes``), Fig-DG-training."""
-    from migration import plots  # matplotlib takes 0.6 s to import: not at a training's start
+    and, given the training episodes (``logs.read_episodes``), Fig-DG-training."""
+    from migration import plots  # matplotlib is imported only where figures are drawn
 
     smart, naive = evaluation.smart[evaluation.best], evaluation.naive[evaluation.best]
     flow, start, goal = evaluation.flow, evaluation.start, evaluation.goal
@@ -44,8 +44,8 @@ CASE = Case(
             "t_max": 20.0,
         },
         # an evaluation after every 4 collector batches of the default 128 agents x 10 steps, of
-        # the policy after every 8 of their 320 updates (40 policies in one rollout of 40 agents,
-        # 0.33-0.5 s): the first policy to meet the bar is not missed (docs/choices.md)
+        # the policy after every 8 of their 320 updates (40 policies in one rollout of 40
+        # agents): the first policy to meet the bar is not missed (docs/choices.md)
         "train": {"eval_every_frames": 5120, "eval_snapshot_every": 8},
     },
     figures=figures,

@@ -1,0 +1,39 @@
+"""What this machine offers a run, probed where it runs: its CPUs shared among a sweep's jobs,
+its memory, and the C++ compiler ``torch.compile`` needs on the CPU."""
+
+from __future__ import annotations
+
+import os
+
+from omegaconf import DictConfig
+
+
+def threads_per_job(launcher: DictConfig) -> str:
+    """Torch threads of each training job (``MIGRATION_THREADS`` in conf/train.yaml), from
+    Hydra's launcher so that parallel jobs do not oversubscribe the cores: the CPUs a submitit
+    or Slurm job is given (``cpus_per_task``, else 1), this machine's CPUs shared among the jobs
+    joblib runs at once (``n_jobs``, -1 all CPUs, as joblib counts), else all of them (one job
+    at a time). A string: Hydra sets it as an environment variable of the job."""
+    cpus = len(os.sched_getaffinity(0))
+    if launcher.get("cpus_per_task"):
+        return str(launcher.cpus_per_task)
+    if "submitit" in str(launcher.get("_target_", "")):
+        return "1"
+    jobs = launcher.get("n_jobs") or 1
+    jobs = cpus + 1 + jobs if jobs < 0 else jobs
+    return str(max(cpus // max(jobs, 1), 1))
+
+
+def cpp_compiler_found() -> bool:
+    """Whether Inductor, torch.compile's CPU backend, finds the C++ compiler it builds with."""
+    from torch._inductor.cpp_builder import get_cpp_compiler
+
+    try:
+        get_cpp_compiler()
+    except Exception:  # InvalidCxxCompiler, or a platform's own check
+        return False
+    return True
+
+
+def physical_memory_bytes() -> int:
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
