@@ -19,7 +19,10 @@ hydra:
   job:
     env_set:
       MIGRATION_THREADS: ${threads_per_job:${hydra.launcher}}
-  output_subdir: ${hydra_subdir:${resume}}
+  output_subdir: ${hydra_subdir:${resume},${now:%Y-%m-%d_%H-%M-%S-%f}}
+  callbacks:
+    start_guard:  # checks the output folder and remembers it before Hydra writes into it
+      _target_: migration.hydra_start.StartGuard
   run:
     dir: ${run_dir:${resume},outputs/train/${flow.name}/${now:%Y-%m-%d_%H-%M-%S}}
   sweep:

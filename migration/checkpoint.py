@@ -5,14 +5,17 @@ goes in a run folder is :mod:`migration.persistence`'s.
 A checkpoint is a ``torch.save`` of plain containers of tensors and numbers, loaded back with
 ``torch.load(weights_only=True)``, which refuses any pickled object that is not one of those;
 it carries the SHA-256 of its own content (:func:`content_digest`). The replay buffer is kept as
-TensorDict memory maps (raw arrays plus JSON metadata, no pickle); ``last.pt`` records the size
-and SHA-256 of each of its files. A mismatch is refused with :class:`CheckpointError`, never
+TensorDict memory maps (raw arrays plus JSON metadata), read back as plain arrays
+(:func:`read_tensor_folder`: no pickle, whatever the metadata says); ``last.pt`` records the
+size and SHA-256 of each of its files. A mismatch is refused with :class:`CheckpointError`, never
 repaired. Checkpoints written before these records existed load unverified.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +24,7 @@ from tensordict import TensorDict
 from torchrl.data import TensorDictReplayBuffer
 
 from migration.atomic import write_atomic
-from migration.checks import DamagedFileError, one_line
+from migration.checks import DamagedFileError, one_line, path_within
 
 CHECKPOINT_FORMAT = "migration-checkpoint-v1"
 DIGEST = "content_sha256"  # a checkpoint's digest of its own content (absent in older ones)
@@ -168,26 +171,88 @@ def save_buffer(buffer: TensorDictReplayBuffer, directory: Path) -> dict[str, An
 
 def load_buffer(buffer: TensorDictReplayBuffer, directory: Path, saved: dict[str, Any]) -> None:
     """Refill an empty buffer with what :func:`save_buffer` wrote, in the same slots, after
-    checking every file against its record (older checkpoints have none)."""
-    for name, record in saved.get("files", {}).items():
-        verify_file(directory / name, record)
+    checking every file against its record (older checkpoints have none). The arrays are read
+    by :func:`read_tensor_folder`, which runs no code from the folder."""
+    files = saved.get("files", {})
+    if not isinstance(files, dict):
+        raise CheckpointError(f"{directory}: the checkpoint's record of its files is damaged")
+    for name, record in files.items():
+        verify_file(path_within(directory, name, "a replay buffer file"), record)
     if saved["size"]:
         if not (directory / "meta.json").is_file():
             raise CheckpointError(f"the replay buffer of this checkpoint is missing: {directory}")
-        sizes = {path: path.stat().st_size for path in directory.rglob("*") if path.is_file()}
-        try:
-            data = TensorDict.load_memmap(directory)
-        except Exception as error:  # damaged metadata or arrays: refuse, never repair
-            raise CheckpointError(
-                f"{directory} is not a readable replay buffer ({one_line(error)})"
-            ) from None
-        grown = [path.name for path, size in sizes.items() if path.stat().st_size != size]
-        if grown:  # a memory map shorter than its metadata says: the reader zero-filled it
-            raise CheckpointError(f"{directory} is damaged: {grown} shorter than their metadata")
+        data = read_tensor_folder(directory)
         if data.shape[0] != saved["size"]:
             raise CheckpointError(
                 f"{directory} holds {data.shape[0]} transitions, not {saved['size']}"
             )
-        buffer.extend(data.clone())
+        buffer.extend(data)
     buffer.writer.load_state_dict(saved["writer"])
     buffer.sampler.load_state_dict(saved.get("sampler", {}))  # none before prioritized replay
+
+
+# The dtypes a replay buffer's arrays are stored in (TensorDict's memory-map metadata names them).
+STORED_TENSOR_DTYPES = {
+    f"torch.{name}": getattr(torch, name)
+    for name in ("float16", "bfloat16", "float32", "float64", "uint8", "int8", "int16",
+                 "int32", "int64", "bool")
+}  # fmt: skip
+
+
+def read_tensor_folder(directory: Path) -> TensorDict:
+    """A folder written by ``TensorDict.memmap`` (``meta.json`` and one raw ``<key>.memmap``
+    array per entry, a sub-folder per nested TensorDict), read as plain arrays, copied into
+    memory.
+
+    ``TensorDict.load_memmap`` would unpickle what the metadata names (a non-tensor entry is a
+    pickle file): a received folder must not run code, so only tensors of the dtypes of
+    :data:`STORED_TENSOR_DTYPES`, on the CPU, not nested, are read, each from a file of exactly
+    its size, and any other entry, file or link is refused with :class:`CheckpointError`.
+    """
+    meta_path = path_within(directory, "meta.json", "a replay buffer's metadata")
+    try:
+        meta = json.loads(meta_path.read_text())
+        batch = [int(n) for n in meta["shape"]]
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise CheckpointError(
+            f"{meta_path} is damaged: no readable metadata ({one_line(error)})"
+        ) from None
+    entries, nested, expected = {}, {}, {"meta.json"}
+    for key, entry in meta.items():
+        if key in ("shape", "device", "_type", "_format_version", "_class"):
+            continue
+        if not isinstance(entry, dict) or not key.isidentifier():
+            raise CheckpointError(f"{meta_path}: entry {key!r} is not a tensor")
+        if entry.get("type") == "TensorDict" and set(entry) == {"type"}:
+            nested[key] = read_tensor_folder(path_within(directory, key, "a nested entry"))
+            expected.add(key)
+            continue
+        dtype = STORED_TENSOR_DTYPES.get(entry.get("dtype"))
+        shape = entry.get("shape")
+        if (
+            dtype is None
+            or entry.get("device") != "cpu"
+            or entry.get("is_nested") is not False
+            or not isinstance(shape, list)
+            or not all(isinstance(n, int) and n >= 0 for n in shape)
+        ):
+            raise CheckpointError(
+                f"{meta_path}: entry {key!r} is not a plain CPU tensor ({entry.get('type')!r}); "
+                "a replay buffer holds tensors only, nothing to unpickle"
+            )
+        path = path_within(directory, f"{key}.memmap", "a replay buffer array")
+        numel = math.prod(shape)
+        size = numel * dtype.itemsize
+        if not path.is_file() or path.stat().st_size != size:
+            found = path.stat().st_size if path.is_file() else "no"
+            raise CheckpointError(f"{path} is damaged: {found} bytes, not the {size} of {shape}")
+        entries[key] = torch.from_file(str(path), size=numel, dtype=dtype).reshape(shape).clone()
+        expected.add(path.name)
+    unexpected = sorted(p.name for p in directory.iterdir() if p.name not in expected)
+    if unexpected:
+        raise CheckpointError(f"{directory} holds files no tensor names: {unexpected}")
+    try:
+        # the tensors first, then the nested entries: the key order TensorDict.load_memmap gives
+        return TensorDict({**entries, **nested}, batch_size=batch)
+    except (RuntimeError, ValueError) as error:
+        raise CheckpointError(f"{directory} is not one batch ({one_line(error)})") from None

@@ -4,7 +4,9 @@ a damaged file of a run folder; and the one-line form of an error's message."""
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import fields, is_dataclass
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 
@@ -15,6 +17,45 @@ class ConfigError(ValueError):
 class DamagedFileError(ValueError):
     """A file of a run folder that does not parse, or does not match what was recorded when it
     was written; the message names the file. Refused, never repaired."""
+
+
+def path_within(folder: Path, name: str, what: str) -> Path:
+    """``folder / name`` for a relative ``name`` read from a file (a stored file name), refused
+    with :class:`DamagedFileError` unless it stays inside ``folder``: no absolute path, no
+    ``..``, no empty part, and no symbolic link on the way (a received folder's links are not
+    followed)."""
+    parts = PurePosixPath(name).parts if isinstance(name, str) else ()
+    if not parts or PurePosixPath(name).is_absolute() or any(p in ("..", ".", "") for p in parts):
+        raise DamagedFileError(f"{what} {name!r} is not a file name inside {folder}")
+    path = Path(folder)
+    for part in parts:
+        path = path / part
+        if path.is_symlink():
+            raise DamagedFileError(f"{what} {name!r} is a symbolic link: not followed")
+    return path
+
+
+def symbolic_links(folder: Path) -> list[str]:
+    """The symbolic links anywhere inside ``folder`` (itself excluded), relative to it."""
+    found = []
+    for root, dirs, files in os.walk(folder, followlinks=False):
+        for name in dirs + files:
+            path = Path(root, name)
+            if path.is_symlink():
+                found.append(path.relative_to(folder).as_posix())
+    return sorted(found)
+
+
+def refuse_links(folder: Path) -> None:
+    """Refuse a folder that holds a symbolic link, with :class:`DamagedFileError`: a write
+    through a link in a received folder would land outside it."""
+    links = symbolic_links(folder) if folder.is_dir() else []
+    if links:
+        shown = ", ".join(f"{name} -> {os.readlink(folder / name)}" for name in links[:3])
+        raise DamagedFileError(
+            f"{folder} holds a symbolic link ({shown}): links in a run folder are not "
+            "followed; remove it or copy the folder without links"
+        )
 
 
 def one_line(error: BaseException) -> str:

@@ -18,6 +18,8 @@ Fig-traj_and_ecompare. The rollouts are :mod:`migration.rollouts`', the metrics
 from __future__ import annotations
 
 import argparse
+import hashlib
+import string
 import sys
 from collections.abc import Sequence
 from dataclasses import asdict
@@ -88,6 +90,25 @@ def overridden_config(cfg: schema.TrainConfig, changes: dict[str, Any]) -> schem
     return config
 
 
+# Characters an evaluation folder's name keeps of its overrides (others become "_"), and its
+# longest name: file systems take 255 bytes, and a long name is cut and given a digest instead.
+NAME_CHARACTERS = frozenset(string.ascii_letters + string.digits + "._=,+-[]")
+MAX_FOLDER_NAME = 120
+
+
+def folder_name(base: str, overrides: Sequence[str]) -> str:
+    """``eval-flow.A=0.12`` for ``base`` ``eval`` and the overrides ``["flow.A=0.12"]``: the
+    overrides' text, characters outside :data:`NAME_CHARACTERS` as ``_``; a name longer than
+    :data:`MAX_FOLDER_NAME` is cut and ends in the SHA-256 of the whole, so that each set of
+    overrides has its own folder. The overrides themselves are in ``metrics.json``."""
+    text = "-".join([base, *(t.replace(" ", "") for t in overrides)])
+    name = "".join(c if c in NAME_CHARACTERS else "_" for c in text)
+    if len(name) <= MAX_FOLDER_NAME:
+        return name
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    return f"{name[: MAX_FOLDER_NAME - 13]}-{digest}"
+
+
 def evaluate_run(
     run_dir: str | Path, checkpoint: str | None = None, overrides: Sequence[str] = ()
 ) -> dict[str, Any]:
@@ -109,7 +130,7 @@ def evaluate_run(
         checkpoint = checkpoint or final
         out = run.eval_dir(checkpoint, final)
         if changes:
-            out = out.with_name("-".join([out.name, *(t.replace(" ", "") for t in overrides)]))
+            out = out.with_name(folder_name(out.name, overrides))
         flow = build.make_flow(cfg.flow)
         if cfg.eval.pairs > 0:
             env = build.make_pairs_eval_env(cfg, flow)
@@ -178,7 +199,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     try:
         metrics = evaluate_run(args.run_dir, args.checkpoint, args.overrides)
-    except (FileNotFoundError, ValueError, FloatingPointError, RunFolderBusy) as error:
+    except (OSError, ValueError, FloatingPointError, RunFolderBusy) as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(1) from None
     width = max(map(len, metrics))

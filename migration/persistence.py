@@ -3,9 +3,10 @@ format (:mod:`migration.checkpoint`) into the folder's layout (:mod:`migration.r
 
 ``checkpoints/last.pt`` holds the whole training state (:class:`TrainingState`) with the replay
 buffer in a folder beside it, the config and the ``.hydra/`` files the run started with;
-``best.pt`` and ``solved.pt`` hold a policy and the evaluation that chose it. A resumed run reads
-back the config it was trained with (:func:`resumed_config`), with the few overrides a resume
-accepts (:data:`RESUME_OVERRIDES`).
+``best.pt`` and ``solved.pt`` hold a policy and the evaluation that chose it. Every command reads
+a run's config through :func:`stored_config`, which treats it as received input; a resumed run
+continues with it (:func:`resumed_config`) and the few overrides a resume accepts
+(:data:`RESUME_OVERRIDES`).
 """
 
 from __future__ import annotations
@@ -17,14 +18,15 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import OmegaConf
+import yaml
+from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives import SACLoss, SoftUpdate
 
 from migration import checkpoint, schema
 from migration.agents.sac import policy_network
-from migration.atomic import write_text_atomic
 from migration.checkpoint import (
     CheckpointError,
     load_buffer,
@@ -34,7 +36,7 @@ from migration.checkpoint import (
     save_buffer,
     save_checkpoint,
 )
-from migration.checks import require
+from migration.checks import ConfigError, one_line, path_within, require
 from migration.envs import MigrationEnv
 from migration.logs import cut_tensorboard_events
 from migration.run_folder import RunFolder
@@ -135,7 +137,9 @@ class TrainingState:
             load_state(opt, optimizers[key], run.last)
         self.env.generator.set_state(saved["rng"]["env"])
         self.env.restore(TensorDict(saved["env_state"], batch_size=self.env.batch_size))
-        buffer_dir = run.checkpoints / saved["buffer"]["dir"]
+        buffer_dir = path_within(
+            run.checkpoints, saved["buffer"]["dir"], "the replay buffer folder"
+        )
         load_buffer(self.buffer, buffer_dir, saved["buffer"])
         self.progress = Progress(**saved["progress"])
         discard_beyond_checkpoint(run, self.progress.frames, buffer_dir)
@@ -160,25 +164,101 @@ def discard_beyond_checkpoint(run: RunFolder, frames: int, live_buffer: Path) ->
         cut_tensorboard_events(path, frames)
 
 
-def put_back_hydra_files(run: RunFolder) -> bool:
-    """Write back the ``.hydra/`` files kept in ``last.pt`` over those a refused start's Hydra
-    wrote (it writes them before any check can run); False if it kept none."""
-    kept = load_checkpoint(run.last).get("hydra_files")
-    for name, text in (kept or {}).items():
-        write_text_atomic(run.hydra / name, text)
-    return bool(kept)
+# What a stored config may hold in place of a value: train.threads as conf/train.yaml writes it
+# (from the environment of the machine it runs on; a received run's threads are not its own).
+THREADS_DEFAULT = "${oc.decode:${oc.env:MIGRATION_THREADS,2}}"
+# Fields a run's config and its checkpoint's may differ in: what a resume may override.
+UNCOMPARED = ("resume", "debug", "train.total_frames", "train.threads")
 
 
 def stored_config(run: RunFolder) -> schema.TrainConfig:
-    """The typed config the run was trained with (``.hydra/config.yaml``)."""
+    """The typed, validated config the run was trained with (``.hydra/config.yaml``), checked
+    against the config its checkpoint ``last.pt`` was written with, which is the authority.
+
+    A received folder's config is input: it is refused (:class:`ConfigError`, one line naming
+    the field) where it holds an interpolation (``${...}`` is never resolved: it could read the
+    environment), where it is not a mapping of the schema's fields and types, where a value is
+    out of range (:func:`migration.schema.validate`, as for a fresh run), and where a field
+    differs from the checkpoint's (all but :data:`UNCOMPARED`). ``train.threads`` as
+    conf/train.yaml writes it (:data:`THREADS_DEFAULT`) is taken from the checkpoint, else 2.
+    """
     if not run.config_yaml.is_file():
         raise FileNotFoundError(f"{run.root} is not a training run folder: no {run.config_yaml}")
-    return schema.typed_config(OmegaConf.load(run.config_yaml))
+    saved = load_checkpoint(run.last).get("config") if run.has_checkpoint() else None
+    raw = read_stored_yaml(run.config_yaml)
+    if OmegaConf.select(raw, "train.threads", throw_on_missing=False) == THREADS_DEFAULT:
+        raw.train.threads = (saved or {}).get("train", {}).get("threads", 2)
+    refuse_interpolations(raw, str(run.config_yaml))
+    config = typed_stored_config(raw, str(run.config_yaml))
+    schema.validate(config)
+    if isinstance(saved, dict):
+        compare_with_checkpoint(config, saved, run)
+    return config
+
+
+def read_stored_yaml(path: Path) -> DictConfig:
+    """A stored YAML mapping, unresolved; anything else is refused in one line."""
+    try:
+        raw = OmegaConf.load(path)
+    except (OSError, ValueError, yaml.YAMLError, OmegaConfBaseException) as error:
+        raise ConfigError(f"{path} is not a readable config ({one_line(error)})") from None
+    if not isinstance(raw, DictConfig) or len(raw) == 0:
+        raise ConfigError(f"{path} is not a readable config (not a mapping of fields)")
+    return raw
+
+
+def refuse_interpolations(node: Any, where: str, prefix: str = "") -> None:
+    """Refuse any ``${...}`` value in a received config, naming its field."""
+    items = node.items_ex(resolve=False) if isinstance(node, DictConfig) else enumerate(node)
+    for key, _ in items:
+        name = f"{prefix}{key}"
+        if OmegaConf.is_interpolation(node, key):
+            value = OmegaConf.to_container(node, resolve=False)[key]
+            require(False, name, value, f"a value, not an interpolation (in {where})")
+        child = node._get_node(key)
+        if isinstance(child, DictConfig | ListConfig):
+            refuse_interpolations(child, where, f"{name}.")
+
+
+def typed_stored_config(raw: DictConfig, where: str) -> schema.TrainConfig:
+    """:func:`migration.schema.typed_config` of a stored config; a value of the wrong type or a
+    config that lacks the flow or the agent is refused naming the file."""
+    try:
+        return schema.typed_config(raw)
+    except OmegaConfBaseException as error:
+        raise ConfigError(f"{where} does not fit the schema ({one_line(error)})") from None
+
+
+def compare_with_checkpoint(config: schema.TrainConfig, saved: dict, run: RunFolder) -> None:
+    """Refuse a stored config that differs from the checkpoint's in a field both have (a field
+    added to the schema since the checkpoint was written is absent there)."""
+    ours = flat(OmegaConf.to_container(OmegaConf.structured(config)))
+    for key, value in flat(saved).items():
+        if key in ours and key not in UNCOMPARED and ours[key] != value:
+            require(
+                False,
+                key,
+                ours[key],
+                f"{value!r}, as {run.last} was trained with: {run.config_yaml} was changed "
+                "under its checkpoint",
+            )
+
+
+def flat(tree: dict, prefix: str = "") -> dict[str, Any]:
+    """``{"a": {"b": 1}}`` as ``{"a.b": 1}``."""
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
 
 
 def resumed_config(config: schema.TrainConfig, overridden: list[str]) -> schema.TrainConfig:
-    """The stored config of the run named by ``config.resume``, with the overrides a resume
-    accepts (``overridden``: the keys given on the command line)."""
+    """The stored config of the run named by ``config.resume`` (:func:`stored_config`), with the
+    overrides a resume accepts (``overridden``: the keys given on the command line); the
+    others of :data:`UNCOMPARED` as the checkpoint has them (the last start's)."""
     run = RunFolder(config.resume)
     require(run.root.is_dir(), "resume", str(run.root), "an existing training run folder")
     require(
@@ -192,9 +272,12 @@ def resumed_config(config: schema.TrainConfig, overridden: list[str]) -> schema.
             f"a resumed run keeps its config; only {RESUME_OVERRIDES}",
         )
     stored = stored_config(run)
+    saved = load_checkpoint(run.last).get("config") or {}
     stored.resume = config.resume
     stored.debug = config.debug
     for key in ("total_frames", "threads"):
         if f"train.{key}" in overridden:
             setattr(stored.train, key, getattr(config.train, key))
+        elif key in saved.get("train", {}):
+            setattr(stored.train, key, saved["train"][key])
     return stored

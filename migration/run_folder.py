@@ -33,7 +33,7 @@ from pathlib import Path
 from filelock import FileLock, Timeout
 
 from migration.atomic import TEMPORARY_SUFFIX, write_text_atomic
-from migration.checks import require
+from migration.checks import refuse_links, require
 
 BEST, LAST, SOLVED = "best.pt", "last.pt", "solved.pt"  # the checkpoints a run keeps
 CHECKPOINTS = (BEST, LAST, SOLVED)
@@ -95,7 +95,10 @@ class RunFolder:
     def writer_lock(self) -> Iterator[None]:
         """Hold the folder for this process while it writes into it (a training or an
         evaluation); another process asking is refused at once with :class:`RunFolderBusy`
-        naming the holder's process id. A process may take it again while it holds it."""
+        naming the holder's process id. A process may take it again while it holds it. A
+        folder holding a symbolic link is refused first (:func:`migration.checks.refuse_links`):
+        no write, the lock file's included, follows a link out of the folder."""
+        refuse_links(self.root)
         self.root.mkdir(parents=True, exist_ok=True)
         lock = FileLock(self.lock_file, timeout=0, is_singleton=True)
         try:

@@ -25,7 +25,7 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDictBase
 from torchrl.record.loggers.tensorboard import TensorboardLogger
 from tqdm import tqdm
@@ -40,12 +40,13 @@ from migration.agents.sac import (
     policy_snapshot,
     set_learning_rate,
 )
-from migration.atomic import write_json_atomic
-from migration.checks import ConfigError, DamagedFileError, require
+from migration.atomic import write_json_atomic, write_text_atomic
+from migration.checks import ConfigError, DamagedFileError, one_line, require
 from migration.evaluate import evaluate_run
+from migration.hydra_start import undo_start
 from migration.logs import PHASES, EpisodeLog, EvaluationLog
 from migration.metrics import is_solved
-from migration.persistence import TrainingState, put_back_hydra_files, resumed_config
+from migration.persistence import TrainingState, resumed_config
 from migration.rollouts import evaluate_snapshots
 from migration.run_folder import BEST, SOLVED, RunFolder, RunFolderBusy, final_checkpoint
 
@@ -375,25 +376,24 @@ def main(cfg: DictConfig) -> dict[str, Any] | None:
             print(f"{stop}: stopped before the run was complete; its last checkpoint is whole; "
                   f"{resume}", file=sys.stderr)  # fmt: skip
         else:
-            run.remove_if_unused()
+            undo_start(run.root)
             print(f"{stop}: stopped before any checkpoint; nothing to resume", file=sys.stderr)
         sys.exit(128 + stop.signum)
-    except (
-        ConfigError,
-        DamagedFileError,
-        TrainingError,
-        RunFolderBusy,
-        FileNotFoundError,
-    ) as error:
+    except (ConfigError, DamagedFileError, TrainingError, RunFolderBusy, OSError) as error:
         if debug:
             raise
         print(f"error: {error}", file=sys.stderr)
+        undo_start(run.root)  # what this start created, and only that; a checkpoint stays
         if sweep:  # record it and go on with the sweep's next job
             write_json_atomic(run.failed_json, {"error": str(error), "type": type(error).__name__})
             return None
-        if isinstance(error, ConfigError):
-            run.remove_if_unused()  # refused before any work: leave no folder
         sys.exit(2)
+    except Exception as error:  # a failure no check foresaw: a sweep records it and goes on
+        if not sweep or debug:
+            raise
+        print(f"error: {one_line(error)}", file=sys.stderr)
+        write_json_atomic(run.failed_json, {"error": one_line(error), "type": type(error).__name__})
+        return None
     if metrics is None:  # stopped by a signal, checkpoint written
         sys.exit(0)
     summary = ", ".join(
@@ -406,7 +406,16 @@ def main(cfg: DictConfig) -> dict[str, Any] | None:
 
 def checked_config(cfg: DictConfig, run: RunFolder) -> schema.TrainConfig:
     """The typed, validated config of a start into ``run`` (Hydra's output folder): a resume
-    writes into the folder it resumes, and a fresh run into a folder holding no run."""
+    writes into the folder it resumes, and a fresh run into a folder holding no run. The config
+    Hydra wrote into the run's ``.hydra/`` is then rewritten with its interpolations resolved,
+    so that the folder holds the values the run used and no reference to this machine."""
+    choices = HydraConfig.get().runtime.choices
+    require(
+        choices.get("agent") in schema.AGENTS,
+        "agent",
+        choices.get("agent"),
+        f"one of {sorted(schema.AGENTS)}",
+    )
     config = schema.typed_config(cfg)
     if config.resume:
         overridden = [o.split("=", 1)[0].lstrip("+~") for o in HydraConfig.get().overrides.task]
@@ -417,17 +426,25 @@ def checked_config(cfg: DictConfig, run: RunFolder) -> schema.TrainConfig:
             config.resume,
             f"the output folder, not {run.root}: a resumed run writes into its own folder",
         )
-    elif run.has_checkpoint():  # Hydra has written this start's .hydra/ files over the run's
-        put_back = put_back_hydra_files(run)
-        kept = "its .hydra/ files put back" if put_back else "its checkpoint kept no .hydra/"
+    else:
         require(
-            False,
+            not run.has_checkpoint(),
             "hydra.run.dir",
             str(run.root),
-            f"a folder holding no training run ({kept}; continue it with resume=<folder>)",
+            "a folder holding no training run (continue it with resume=<folder>)",
         )
     schema.validate(config)
+    hydra = HydraConfig.get()
+    write_resolved(cfg, Path(hydra.runtime.output_dir) / hydra.output_subdir)
     return config
+
+
+def write_resolved(cfg: DictConfig, hydra_dir: Path) -> None:
+    """Rewrite ``hydra_dir/config.yaml`` with ``cfg``'s interpolations resolved, where it has
+    any (Hydra writes them as given)."""
+    resolved = OmegaConf.to_yaml(cfg, resolve=True)
+    if resolved != OmegaConf.to_yaml(cfg):
+        write_text_atomic(hydra_dir / "config.yaml", resolved)
 
 
 if __name__ == "__main__":

@@ -50,7 +50,7 @@ def test_a_run_folder_from_before_resumes(old_run):
     rows = read_evaluations(old_run / "evaluations.csv")
     assert [r["frames"] for r in rows] == [512, 1024, 1536, 2048]
     assert rows[0]["update_s"] is None and rows[-1]["update_s"] > 0  # old rows kept as they were
-    assert (old_run / ".hydra" / "resumed" / "config.yaml").is_file()
+    assert len(list((old_run / ".hydra" / "resumed").glob("*/config.yaml"))) == 1
 
 
 def test_evaluations_round_trip_and_resume_cuts_at_the_checkpoint(tmp_path):
