@@ -227,18 +227,20 @@ def read_tensor_folder(directory: Path) -> TensorDict:
             nested[key] = read_tensor_folder(path_within(directory, key, "a nested entry"))
             expected.add(key)
             continue
-        dtype = STORED_TENSOR_DTYPES.get(entry.get("dtype"))
-        shape = entry.get("shape")
-        if (
-            dtype is None
-            or entry.get("device") != "cpu"
-            or entry.get("is_nested") is not False
-            or not isinstance(shape, list)
-            or not all(isinstance(n, int) and n >= 0 for n in shape)
-        ):
+        dtype, shape = STORED_TENSOR_DTYPES.get(entry.get("dtype")), entry.get("shape")
+        unlike = (
+            f"a {entry['type']} entry" if "type" in entry
+            else f"of dtype {entry.get('dtype')}" if dtype is None
+            else f"on {entry.get('device')}" if entry.get("device") != "cpu"
+            else "nested" if entry.get("is_nested") is not False
+            else f"of shape {shape}"
+            if not isinstance(shape, list) or not all(isinstance(n, int) and n >= 0 for n in shape)
+            else None
+        )  # fmt: skip
+        if unlike:
             raise CheckpointError(
-                f"{meta_path}: entry {key!r} is not a plain CPU tensor ({entry.get('type')!r}); "
-                "a replay buffer holds tensors only, nothing to unpickle"
+                f"{meta_path}: entry {key!r} is not a plain CPU tensor ({unlike}); a replay "
+                "buffer holds tensors only, nothing to unpickle"
             )
         path = path_within(directory, f"{key}.memmap", "a replay buffer array")
         numel = math.prod(shape)

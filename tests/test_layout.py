@@ -144,3 +144,9 @@ def test_the_near_twin_check_sees_the_names_it_forbids():
         ("record", "recorder"),
         ("record", "recording"),
     ]
+
+
+def test_the_readme_is_a_front_door_and_the_benchmark_page_a_record():
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 120
+    assert len((ROOT / "docs" / "benchmarks.md").read_text().splitlines()) < 400
+    assert not (ROOT / "docs" / "benchmarks-history.md").exists()

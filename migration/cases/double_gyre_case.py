@@ -34,7 +34,7 @@ CASE = Case(
     name="double_gyre",
     schema=DoubleGyreConfig,
     # The paper's task (Sec. III): from the top-right corner to (0.25, 0.8), |u_propel,i| <= 0.1;
-    # dt and t_max are not stated in the paper (README, Choices).
+    # dt and t_max are not stated in the paper (docs/choices.md).
     defaults={
         "env": {
             "start": [2.0, 1.0],
