@@ -186,7 +186,8 @@ def stored_config(run: RunFolder) -> schema.TrainConfig:
         raise FileNotFoundError(f"{run.root} is not a training run folder: no {run.config_yaml}")
     saved = load_checkpoint(run.last).get("config") if run.has_checkpoint() else None
     raw = read_stored_yaml(run.config_yaml)
-    if OmegaConf.select(raw, "train.threads", throw_on_missing=False) == THREADS_DEFAULT:
+    train = OmegaConf.to_container(raw, resolve=False).get("train")
+    if isinstance(train, dict) and train.get("threads") == THREADS_DEFAULT:
         raw.train.threads = (saved or {}).get("train", {}).get("threads", 2)
     refuse_interpolations(raw, str(run.config_yaml))
     config = typed_stored_config(raw, str(run.config_yaml))

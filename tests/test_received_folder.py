@@ -342,3 +342,13 @@ def test_a_run_folder_records_no_link_and_no_pickle_after_training(tiny_run):
     assert not any(p.is_symlink() for p in tiny_run.rglob("*"))
     assert not any(name.endswith((".pickle", ".pkl")) for name in names)
     assert os.path.isfile(RunFolder(tiny_run).last)
+
+
+def test_a_folder_of_an_earlier_version_with_its_own_threads_interpolation_still_evaluates(
+    received,
+):
+    """Earlier versions stored train.threads as conf/train.yaml writes it; that one
+    interpolation is taken from the checkpoint instead of being resolved or refused."""
+    set_config(received, "train.threads", "${oc.decode:${oc.env:MIGRATION_THREADS,2}}")
+    result = run_in_process("migration.evaluate", str(received), "eval.figures=false")
+    assert result.returncode == 0, result.stderr[-2000:]
