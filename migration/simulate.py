@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import statistics
 import sys
 from pathlib import Path
@@ -26,6 +27,7 @@ from tqdm import tqdm
 
 from migration.atomic import save_torch_atomic, savefig_atomic, write_json_atomic, write_text_atomic
 from migration.cases import register_flows
+from migration.checks import require
 from migration.flows.lbm import (
     ConfigError,
     RayleighBenardConfig,
@@ -77,7 +79,16 @@ def write_results(
     mass_start: float,
     finished: bool,
 ) -> dict:
-    """Write ``observables.json``, ``timeseries.csv``, ``fields.pt`` and ``snapshot.png``."""
+    """Write ``observables.json``, ``timeseries.csv``, ``fields.pt`` and ``snapshot.png``;
+    a state that is not finite (:meth:`RayleighBenardSolver.check`) or a sample that is not
+    stops the run instead, with :class:`SimulationDiverged`."""
+    solver.check()
+    for sample in samples:
+        if not all(math.isfinite(value) for value in sample.values()):
+            raise SimulationDiverged(
+                f"an observable is not finite at t = {sample['time']:.2f} free-fall times: "
+                f"{sample}; increase flow.resolution or lower flow.mach"
+            )
     summary = summarise(cfg, solver, samples, mass_start)
     summary["finished"] = finished
     write_json_atomic(out_dir / "observables.json", summary)
@@ -137,9 +148,11 @@ def _csv(samples: list[dict]) -> str:
 
 @hydra.main(version_base=None, config_path="../conf", config_name="simulate")
 def main(config: DictConfig) -> None:
-    cfg: RayleighBenardConfig = OmegaConf.to_object(config.flow)
     out_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
+        flow = None if OmegaConf.is_missing(config, "flow") else config.get("flow")
+        require(isinstance(flow, DictConfig), "flow", flow, "a flow, flow=rayleigh_benard")
+        cfg: RayleighBenardConfig = OmegaConf.to_object(flow)
         validate(cfg)  # before any work: a refused run leaves no folder
         check_resolution(cfg)
     except ConfigError as error:

@@ -86,3 +86,59 @@ def test_a_refused_simulation_leaves_no_folder(tmp_path):
         "error: flow.duration=inf is not allowed: a finite number"
     )
     assert not out.exists()
+
+
+def test_a_run_that_diverges_between_guard_checks_is_stopped_before_writing(tmp_path):
+    """check_every beyond the run's steps: before, no check ever ran and the NaN reached the
+    time averages (a traceback); now each advance ends with a check."""
+    out = tmp_path / "run"
+    run = simulate(
+        out,
+        "flow.ra=1e9",
+        "flow.resolution=16",
+        "flow.aspect_ratio=1",
+        "flow.mach=0.3",
+        "flow.allow_coarse=true",
+        "flow.compile=false",
+        "flow.duration=20",
+        "flow.average_from=0",
+        "flow.write_every=100",  # no interim write: the end is the first
+        "flow.check_every=1000000",
+    )
+    assert run.returncode == 1
+    assert "Traceback" not in run.stderr
+    last = run.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: the lattice Boltzmann run diverged at step ")
+    assert not (out / "observables.json").exists()
+
+
+def test_a_state_that_is_not_finite_is_caught_at_the_first_step():
+    import math
+
+    import pytest
+
+    from migration.flows.lbm import RayleighBenardConfig, RayleighBenardSolver, SimulationDiverged
+
+    cfg = RayleighBenardConfig(
+        ra=1e4, resolution=16, aspect_ratio=1, mach=0.2, compile=False, check_every=1000
+    )
+    for populations in ("f_post", "g_post"):  # the flow, then the temperature
+        solver = RayleighBenardSolver(cfg)
+        getattr(solver, populations)[0][5, 5] = math.nan  # a view of the cell's nodes
+        with pytest.raises(SimulationDiverged, match="at step 1 "):
+            solver.step(1)
+    solver = RayleighBenardSolver(cfg)
+    solver.step(3)
+    solver.f_post[0][5, 5] = math.nan  # after the first step: the end of the call checks
+    with pytest.raises(SimulationDiverged, match="at step 5 "):
+        solver.step(2)
+
+
+def test_a_deleted_flow_is_refused_in_one_line(tmp_path):
+    out = tmp_path / "run"
+    run = simulate(out, "~flow", timeout=60)
+    assert run.returncode == 2
+    assert run.stderr.strip().splitlines() == [
+        "error: flow=None is not allowed: a flow, flow=rayleigh_benard"
+    ]
+    assert not out.exists()

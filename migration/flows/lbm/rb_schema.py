@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from dataclasses import dataclass
 
 import torch
@@ -88,8 +89,9 @@ def validate(cfg: RayleighBenardConfig) -> None:
         ("check_every", cfg.check_every >= 1, "an integer >= 1"),
         ("write_every", cfg.write_every > 0, "> 0 free-fall times"),
         ("max_velocity_lu", 0 < cfg.max_velocity_lu < 1, "0 < max_velocity_lu < 1"),
-        ("perturbation", cfg.perturbation >= 0, ">= 0"),
-        ("noise", cfg.noise >= 0, ">= 0"),
+        # amplitudes of the initial temperature, whose walls differ by 1
+        ("perturbation", 0 <= cfg.perturbation <= 1, "0 <= amplitude <= 1"),
+        ("noise", 0 <= cfg.noise <= 1, "0 <= amplitude <= 1"),
     ]
     for field, ok, allowed in checks:
         require(ok, f"flow.{field}", getattr(cfg, field), allowed)
@@ -118,16 +120,20 @@ def validate(cfg: RayleighBenardConfig) -> None:
     )
 
 
-def check_device(device: str) -> None:
-    """``cpu``, or ``cuda[:N]`` where this torch has CUDA and that device."""
+def check_device(device: str, key: str = "flow.device") -> None:
+    """``cpu``, or ``cuda[:N]`` where this torch has CUDA and that device (``key``: the field
+    the refusal names; the training's ``device`` is checked here too)."""
     require(
-        device == "cpu" or device.startswith("cuda"), "flow.device", device, "'cpu' or 'cuda[:N]'"
+        isinstance(device, str) and re.fullmatch(r"cpu|cuda(:[0-9]+)?", device) is not None,
+        key,
+        device,
+        "'cpu' or 'cuda[:N]'",
     )
     if device.startswith("cuda"):
-        require(torch.cuda.is_available(), "flow.device", device, "'cpu': this torch has no CUDA")
+        require(torch.cuda.is_available(), key, device, "'cpu': this torch has no CUDA")
         index = torch.device(device).index or 0
         count = torch.cuda.device_count()
-        require(index < count, "flow.device", device, f"one of the {count} CUDA devices here")
+        require(index < count, key, device, f"one of the {count} CUDA devices here")
 
 
 def lattice_bytes(cfg: RayleighBenardConfig) -> int:

@@ -100,9 +100,11 @@ class RayleighBenardSolver:
         return self.units.steps_to_ff(self.steps)
 
     def step(self, n: int = 1) -> None:
-        """Advance ``n`` lattice steps, checking stability every ``cfg.check_every`` steps."""
+        """Advance ``n`` lattice steps, checking stability (:meth:`check`) after the first step
+        of the run, every ``cfg.check_every`` steps and after the last of the ``n``: a state
+        that is not finite never outlives a call."""
         q = D2Q9.q
-        for _ in range(n):
+        for k in range(n):
             current, spare = self._planes, self._spare
             self._step(
                 current[:q],
@@ -115,7 +117,7 @@ class RayleighBenardSolver:
             )
             self._planes, self._spare = spare, current
             self.steps += 1
-            if self.steps % self.cfg.check_every == 0:
+            if self.steps % self.cfg.check_every == 0 or self.steps == 1 or k == n - 1:
                 self.check()
 
     def advance_to(self, time_ff: float) -> None:
@@ -123,9 +125,12 @@ class RayleighBenardSolver:
         self.step(max(0, self.units.time_to_steps(time_ff) - self.steps))
 
     def check(self) -> None:
-        """Raise :class:`SimulationDiverged` on a NaN or a too fast lattice velocity."""
-        _, ux, uy, _ = self.fields_lu()
-        max_speed = float((ux.square() + uy.square()).max().sqrt())
+        """Raise :class:`SimulationDiverged` on a NaN or a too fast lattice velocity, or a
+        temperature that is not finite."""
+        _, ux, uy, temp = self.fields_lu()
+        max_speed = float((ux.square() + uy.square()).max().sqrt())  # NaN if any is NaN
+        if not bool(torch.isfinite(temp).all()):
+            max_speed = math.nan
         check_stability(max_speed, self.steps, self.time_ff, self.cfg)
 
     # --- state ----------------------------------------------------------------------------
