@@ -14,16 +14,31 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
-from omegaconf.errors import ConfigKeyError
+from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 
 from migration import machine
 from migration.agents.sac import SACConfig
 from migration.cases import cases, register_flows
 from migration.checks import ConfigError, require, require_finite
 from migration.envs import TaskParams
+from migration.flows.lbm.rb_schema import check_device
+from migration.sizes import (
+    collector_batch_bytes,
+    episode_steps,
+    evaluation_bytes,
+    replay_buffer_bytes,
+    snapshots_bytes,
+    snapshots_per_evaluation,
+    update_bytes,
+    updates_per_evaluation,
+)
+
+# Sizes of what a training allocates, bounded before any work (validate: memory_check).
+MAX_EPISODE_STEPS = 100_000  # t_max / dt: the steps of an evaluation episode, all held at once
+MAX_STEPS_PER_BATCH = 1_000_000  # batched env steps of one collector batch
+MAX_SNAPSHOTS = 10_000  # policies evaluated in one rollout (train.eval_snapshot_every)
 
 
 # --------------------------------------------------------------------------------- task
@@ -36,7 +51,7 @@ class EnvConfig(TaskParams):
     goal: list[float] = field(default_factory=lambda: [0.25, 0.8])
     random_start_fraction: float = 0.75  # exploring starts; evaluation always uses 0
     random_start_time: float = 0.5  # ... at t ~ U[0, 0.5 t_max): one gyre period at t_max 20
-    time_bonus: float = 2.0  # epsilon of eq. 5 (the paper leaves it unstated; README, Choices)
+    time_bonus: float = 2.0  # epsilon of eq. 5 (the paper leaves it unstated; docs/choices.md)
     # random origins and destinations (TaskParams): [x0, y0, x1, y1], drawn at every release
     start_box: list[float] | None = None
     goal_box: list[float] | None = None
@@ -74,6 +89,13 @@ class EnvConfig(TaskParams):
         require(self.propel_max > 0, f"{prefix}.propel_max", self.propel_max, "> 0")
         require(self.dt > 0, f"{prefix}.dt", self.dt, "> 0")
         require(self.t_max > self.dt, f"{prefix}.t_max", self.t_max, f"> dt={self.dt}")
+        require(
+            self.t_max / self.dt <= MAX_EPISODE_STEPS,
+            f"{prefix}.dt",
+            self.dt,
+            f">= t_max / {MAX_EPISODE_STEPS:.0e} = {self.t_max / MAX_EPISODE_STEPS:.3g}: at most "
+            f"{MAX_EPISODE_STEPS:.0e} steps an episode (an evaluation holds them all)",
+        )
         require(self.time_bonus >= 0, f"{prefix}.time_bonus", self.time_bonus, ">= 0")
         require(
             0 < self.arrival_radius < min(length, height),
@@ -140,6 +162,12 @@ class TrainLoopConfig:
             value = getattr(self, name)
             require(value >= 1, f"{prefix}.{name}", value, ">= 1")
         require(
+            self.steps_per_batch <= MAX_STEPS_PER_BATCH,
+            f"{prefix}.steps_per_batch",
+            self.steps_per_batch,
+            f"1..{MAX_STEPS_PER_BATCH:.0e}",
+        )
+        require(
             self.init_random_frames >= 0,
             f"{prefix}.init_random_frames",
             self.init_random_frames,
@@ -170,12 +198,32 @@ class SolvedConfig:
     min_success_rate: float = 1.0  # share of the evaluation's releases that must arrive
     # The energy ratio compared is the median over the releases that arrived.
 
-    def check(self, prefix: str = "solved") -> None:
+    def check(self, dt: float, prefix: str = "solved") -> None:
+        """Refuse a bar no evaluation can meet (``dt``: the episode's time step, ``env.dt``,
+        the earliest an agent can arrive), or one outside the range of its metric."""
         require(
-            0 <= self.min_success_rate <= 1,
+            self.max_energy_ratio > 0,
+            f"{prefix}.max_energy_ratio",
+            self.max_energy_ratio,
+            "> 0 (every propelled agent spends some energy)",
+        )
+        require(
+            -1 <= self.min_angle_correlation < 1,
+            f"{prefix}.min_angle_correlation",
+            self.min_angle_correlation,
+            "-1 <= correlation < 1",
+        )
+        require(
+            self.max_arrival_time >= dt,
+            f"{prefix}.max_arrival_time",
+            self.max_arrival_time,
+            f">= env.dt={dt:g}, the earliest an agent can arrive",
+        )
+        require(
+            0 < self.min_success_rate <= 1,
             f"{prefix}.min_success_rate",
             self.min_success_rate,
-            "0 <= share <= 1",
+            "0 < share <= 1",
         )
 
 
@@ -241,8 +289,11 @@ def register() -> None:
     # conf/train.yaml: a resumed run writes into its own folder, its Hydra files aside.
     OmegaConf.register_new_resolver("run_dir", run_dir, replace=True)
     OmegaConf.register_new_resolver("threads_per_job", machine.threads_per_job, replace=True)
+    # Hydra's files of a fresh start in .hydra/, of each resumed start in a folder of its own
     OmegaConf.register_new_resolver(
-        "hydra_subdir", lambda resume: ".hydra/resumed" if resume else ".hydra", replace=True
+        "hydra_subdir",
+        lambda resume, stamp: f".hydra/resumed/{stamp}" if resume else ".hydra",
+        replace=True,
     )
     store = ConfigStore.instance()
     store.store(name="train_schema", node=TrainConfig)
@@ -251,18 +302,43 @@ def register() -> None:
 
 
 def typed_config(raw: DictConfig) -> TrainConfig:
-    """The :class:`TrainConfig` of a composed or stored config; a key no schema has is refused."""
-    raw = OmegaConf.create(OmegaConf.to_container(raw, resolve=True))  # plain: no schema yet
+    """The :class:`TrainConfig` of a composed or stored config; a key no schema has, a value of
+    the wrong type and a missing (or deleted, ``~flow``) flow or agent are refused with a
+    one-line :class:`ConfigError`."""
     flows = flow_schemas()
+    for group, options in (("flow", flows), ("agent", AGENTS)):
+        node = None if OmegaConf.is_missing(raw, group) else raw.get(group)
+        require(
+            isinstance(node, DictConfig),
+            group,
+            node,
+            f"one of {sorted(options)} as {group}=<name>: the group is missing (deleted with "
+            f"~{group}, or never given)",
+        )
+        name = None if OmegaConf.is_missing(node, "name") else node.get("name")
+        require(isinstance(name, str), f"{group}.name", name, f"one of {sorted(options)}")
+    try:
+        raw = OmegaConf.create(OmegaConf.to_container(raw, resolve=True))  # plain: no schema yet
+    except OmegaConfBaseException as error:
+        raise ConfigError(_omegaconf_refusal(error)) from None
     require(raw.flow.name in flows, "flow", raw.flow.name, f"one of {sorted(flows)}")
     require(raw.agent.name in AGENTS, "agent", raw.agent.name, f"one of {sorted(AGENTS)}")
     base = TrainConfig(flow=flows[raw.flow.name](), agent=AGENTS[raw.agent.name]())
     try:
         merged = OmegaConf.merge(OmegaConf.structured(base), raw)
+        return OmegaConf.to_object(merged)
     except ConfigKeyError as error:
         key = error.full_key or getattr(error, "key", "?")
         raise ConfigError(f"{key} is not allowed: not a field of the training config") from None
-    return OmegaConf.to_object(merged)
+    except OmegaConfBaseException as error:
+        raise ConfigError(_omegaconf_refusal(error)) from None
+
+
+def _omegaconf_refusal(error: OmegaConfBaseException) -> str:
+    """OmegaConf's refusal of a value (a wrong type, a missing value) as one line naming it."""
+    key = getattr(error, "full_key", None) or "config"
+    reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    return f"{key}={getattr(error, 'value', None)!r} is not allowed: {reason}"
 
 
 def validate(cfg: TrainConfig) -> None:
@@ -297,17 +373,11 @@ def validate(cfg: TrainConfig) -> None:
         cfg.eval.pairs,
         "0: the policy does not observe its goal (env.observe_goal false)",
     )
-    cfg.solved.check()
+    check_distinct_episodes(cfg)
+    cfg.solved.check(cfg.env.dt)
     require(0 <= cfg.seed <= MAX_SEED, "seed", cfg.seed, "0 <= seed <= 2**63 - 1")
-    require(
-        cfg.device == "cpu" or cfg.device.startswith("cuda"),
-        "device",
-        cfg.device,
-        "'cpu' or 'cuda[:N]'",
-    )
-    if cfg.device.startswith("cuda"):
-        require(torch.cuda.is_available(), "device", cfg.device, "'cpu': this torch has no CUDA")
-    elif cfg.agent.compile:
+    check_device(cfg.device, "device")  # as the solver's (flow.device)
+    if cfg.device == "cpu" and cfg.agent.compile:
         require(
             machine.cpp_compiler_found(),
             "agent.compile",
@@ -315,7 +385,36 @@ def validate(cfg: TrainConfig) -> None:
             "a C++ compiler, which torch.compile on the CPU needs: none found (g++, or $CXX); "
             "train with agent.compile=false",
         )
-    need, have = replay_buffer_bytes(cfg), machine.physical_memory_bytes()
+    check_memory(cfg)
+
+
+def check_distinct_episodes(cfg: TrainConfig) -> None:
+    """Refuse ``eval.episodes`` > 1 where every evaluation episode would be the same one: in a
+    flow without a recording of finite span (the double gyre, a live flow: every release at the
+    same flow time) and without random origins and destinations (``env.start_box``,
+    ``env.goal_box``), each is the deterministic policy from ``env.start`` at that time."""
+    distinct = (
+        getattr(cfg.flow, "time_span", None) is not None
+        or cfg.env.start_box is not None
+        or cfg.env.goal_box is not None
+    )
+    require(
+        cfg.eval.episodes == 1 or distinct,
+        "eval.episodes",
+        cfg.eval.episodes,
+        f"1 in this {cfg.flow.name} flow without env.start_box or env.goal_box: every "
+        "evaluation episode starts at env.start at the same flow time, so more would be copies "
+        "of one deterministic episode counted as many",
+    )
+
+
+def check_memory(cfg: TrainConfig) -> None:
+    """Refuse a training whose allocations would not fit in this machine's memory, naming the
+    field that sizes the one that does not: the replay buffer alone, then with it the collector
+    batch, the evaluation's rollout (with its policy snapshots, at most :data:`MAX_SNAPSHOTS`)
+    and one update's activations (:mod:`migration.sizes`)."""
+    have = machine.physical_memory_bytes()
+    need = replay_buffer_bytes(cfg)
     require(
         need <= 0.8 * have,
         "agent.buffer_size",
@@ -323,10 +422,48 @@ def validate(cfg: TrainConfig) -> None:
         f"a buffer that fits in memory: {need / 2**30:.3g} GiB asked, {have / 2**30:.3g} GiB here",
     )
 
+    def fits(part: int, key: str, value: Any, what: str) -> None:
+        nonlocal need
+        need += part
+        require(
+            need <= 0.8 * have,
+            key,
+            value,
+            f"{what} that fits in memory beside the replay buffer: {need / 2**30:.3g} GiB "
+            f"asked, {have / 2**30:.3g} GiB here",
+        )
 
-def replay_buffer_bytes(cfg: TrainConfig) -> int:
-    """Bytes of a full replay buffer: per transition two observations, the action and the
-    reward (float32) and three flags (bool)."""
-    env = cfg.env
-    observation = 5 + 2 * env.observe_goal + 2 * env.observe_phase + env.observe_temperature
-    return cfg.agent.buffer_size * ((2 * observation + 2 + 1) * 4 + 3)
+    batch_frames = cfg.env.num_agents * cfg.train.steps_per_batch
+    fits(
+        collector_batch_bytes(cfg),
+        "train.steps_per_batch",
+        cfg.train.steps_per_batch,
+        f"a collector batch (env.num_agents x train.steps_per_batch = {batch_frames:.3g} frames)",
+    )
+    snapshots, updates = snapshots_per_evaluation(cfg), updates_per_evaluation(cfg)
+    require(
+        snapshots <= MAX_SNAPSHOTS,
+        "train.eval_snapshot_every",
+        cfg.train.eval_snapshot_every,
+        f"0 or >= {math.ceil(updates / (MAX_SNAPSHOTS - 1))}: at most {MAX_SNAPSHOTS} policies "
+        f"in one evaluation, {updates:.6g} updates apart (train.eval_every_frames x "
+        "agent.updates_per_frame)",
+    )
+    episodes, every = cfg.eval.episodes, cfg.train.eval_snapshot_every
+    key, value = ("eval.episodes", episodes) if episodes >= snapshots else (
+        "train.eval_snapshot_every", every
+    )  # fmt: skip
+    fits(
+        evaluation_bytes(cfg, episodes * snapshots) + snapshots_bytes(cfg),
+        key,
+        value,
+        f"an evaluation of eval.episodes={episodes} x {snapshots} policies "
+        f"(train.eval_snapshot_every={every}) of {episode_steps(cfg)} steps",
+    )
+    fits(
+        evaluation_bytes(cfg, cfg.eval.pairs),
+        "eval.pairs",
+        cfg.eval.pairs,
+        f"an evaluation of eval.pairs={cfg.eval.pairs} of {episode_steps(cfg)} steps",
+    )
+    fits(update_bytes(cfg), "agent.batch_size", cfg.agent.batch_size, "an update's batch")

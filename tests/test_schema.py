@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -113,8 +114,12 @@ TRAIN_BOUNDARIES = [
     Boundary("agent.tau", above(0.0), 0.0),
     Boundary("agent.tau", 1.0, above(1.0)),
     Boundary("agent.batch_size", 1, 0),
+    # at most 1e6 transitions an update (small networks: the update's activations fit anywhere)
+    Boundary("agent.batch_size", 10**6, 10**6 + 1, {"agent.hidden_sizes": [16]}),
     Boundary("agent.buffer_size", 256, 255),  # >= batch_size
     Boundary("agent.alpha_init", above(0.0), 0.0),
+    # below 2 log 2, the entropy of the uniform distribution on the action box [-1, 1]^2
+    Boundary("agent.target_entropy", below(2 * math.log(2)), 2 * math.log(2)),
     Boundary("agent.max_alpha", 1.0, below(1.0)),  # >= alpha_init
     Boundary("agent.loss_function", "smooth_l1", "l1"),
     Boundary("agent.updates_per_frame", above(0.0), 0.0),
@@ -142,8 +147,11 @@ TRAIN_BOUNDARIES = [
     # the goal farther than arrival_radius from the start (2, 1): 1 - 0.9375 = 0.0625 exactly
     Boundary("env.goal", [2.0, below(0.9375)], [2.0, 0.9375], {"env.arrival_radius": 0.0625}),
     Boundary("env.propel_max", above(0.0), 0.0),
-    Boundary("env.dt", above(0.0), 0.0),
+    Boundary("env.dt", above(0.0), 0.0, {"env.t_max": 2 * above(0.0)}),
     Boundary("env.t_max", above(0.1), 0.1),  # > dt
+    # at most 1e5 steps an episode: t_max / dt <= 1e5 (t_max = 20)
+    Boundary("env.dt", 20 / 1e5, below(20 / 1e5)),
+    Boundary("env.t_max", 1e5 * 0.1, above(1e5 * 0.1), names="env.dt"),
     Boundary("env.time_bonus", 0.0, below(0.0)),
     Boundary("env.arrival_radius", above(0.0), 0.0),
     Boundary("env.arrival_radius", below(1.0), 1.0),  # < min(length, height)
@@ -156,17 +164,25 @@ TRAIN_BOUNDARIES = [
         Boundary(f"train.{name}", 1, 0)
         for name in ("total_frames", "steps_per_batch", "eval_every_frames")
     ),
+    Boundary("train.steps_per_batch", 10**6, 10**6 + 1, {"env.num_agents": 1}),
     Boundary("train.checkpoint_every_frames", 1, 0),
     Boundary("train.init_random_frames", 0, -1),
     Boundary("train.eval_snapshot_every", 0, -1),
     Boundary("train.threads", 1, 0),
     Boundary("train.threads", 1024, 1025),
     Boundary("eval.episodes", 1, 0),
-    Boundary("eval.episodes", 10_000, 10_001),
+    Boundary("eval.episodes", 10_000, 10_001, {"env.start_box": [1.0, 0.0, 2.0, 1.0]}),
+    # the double gyre without random origins or destinations: more would be copies of one
+    Boundary("eval.episodes", 1, 2),
     Boundary("env.release_time_span", 0.0, below(0.0)),
-    # train, eval, solved
-    Boundary("solved.min_success_rate", 0.0, below(0.0)),
+    # train, eval, solved: a bar an evaluation can meet, within its metric's range
+    Boundary("solved.min_success_rate", above(0.0), 0.0),
     Boundary("solved.min_success_rate", 1.0, above(1.0)),
+    Boundary("solved.max_energy_ratio", above(0.0), 0.0),
+    Boundary("solved.min_angle_correlation", -1.0, below(-1.0)),
+    Boundary("solved.min_angle_correlation", below(1.0), 1.0),
+    Boundary("solved.max_arrival_time", 0.1, below(0.1)),  # the earliest arrival: env.dt
+    Boundary("solved.max_arrival_time", 0.5, below(0.5), {"env.dt": 0.5}),
     Boundary("seed", 0, -1),
     Boundary("seed", 2**63 - 1, 2**63),
     # which flow, agent, device; what the flow can be asked
@@ -174,6 +190,9 @@ TRAIN_BOUNDARIES = [
     Boundary("agent.name", "sac", "ppo", names="agent"),
     Boundary("agent.activation", "elu", "gelu"),
     Boundary("device", "cpu", "tpu"),
+    Boundary("device", "cpu", "cuda:x"),  # the solver's check (flow.device)
+    Boundary("device", "cpu", "cuda:7"),  # no CUDA here, or fewer devices
+    Boundary("device", "cpu", "cpu:0"),
     Boundary("env.observe_temperature", False, True),  # the double gyre has no temperature
 ]
 
@@ -191,6 +210,20 @@ def test_the_last_allowed_training_value_passes(overrides):
 @pytest.mark.parametrize("overrides, key", refused_cases(TRAIN_BOUNDARIES))
 def test_the_first_refused_training_value_names_the_field(overrides, key):
     assert_refused(validate, configure(train_config, overrides), key)
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"env.start_box": [1.0, 0.0, 2.0, 1.0]},
+        {"env.goal_box": [0.0, 0.0, 1.0, 1.0], "env.observe_goal": True},
+    ],
+    ids=["start_box", "goal_box"],
+)
+def test_evaluation_episodes_at_drawn_pairs_of_the_double_gyre_are_distinct(overrides):
+    validate(configure(train_config, {**overrides, "eval.episodes": 4}))
+    with pytest.raises(ConfigError, match="copies of one deterministic episode"):
+        validate(configure(train_config, {"eval.episodes": 4}))
 
 
 def non_finite_cases(keys: list[str]) -> list[Any]:
@@ -270,7 +303,9 @@ RB_BOUNDARIES = [
     Boundary("flow.max_velocity_lu", above(0.0), 0.0),
     Boundary("flow.max_velocity_lu", below(1.0), 1.0),
     Boundary("flow.perturbation", 0.0, below(0.0)),
+    Boundary("flow.perturbation", 1.0, above(1.0)),  # the walls' temperatures differ by 1
     Boundary("flow.noise", 0.0, below(0.0)),
+    Boundary("flow.noise", 1.0, above(1.0)),
 ]
 RB_FLOATS = [
     "flow.ra",
@@ -322,3 +357,118 @@ def test_a_compiled_update_without_a_cpp_compiler_is_refused_before_any_work(mon
     monkeypatch.setattr(cpp_builder, "get_cpp_compiler", no_compiler)
     assert_refused(validate, cfg, "agent.compile")
     validate(configure(train_config, {"agent.compile": False}))
+
+
+# ------------------------------------------------------------------ honest evaluation counts
+def test_a_recorded_flow_releases_its_evaluation_episodes_at_their_own_times():
+    from migration.flows.rayleigh_benard import RecordedRayleighBenardConfig
+
+    def rb(mode: str) -> TrainConfig:
+        cfg = TrainConfig(flow=RecordedRayleighBenardConfig(mode=mode), agent=SACConfig())
+        cfg.eval.episodes = 32
+        return cfg
+
+    validate(rb("recorded"))  # 32 release times spread over the recording
+    # live: every agent rides the one solver from its start, at one time
+    assert_refused(validate, rb("live"), "eval.episodes")
+
+
+# ------------------------------------------------------------------ allocations beyond memory
+GIB = 2**30
+
+
+@pytest.mark.parametrize(
+    "overrides, key",
+    [
+        ({"agent.buffer_size": 40_000_000}, "agent.buffer_size"),
+        ({"env.num_agents": 100_000, "train.steps_per_batch": 100}, "train.steps_per_batch"),
+        (
+            {"eval.episodes": 10_000, "env.start_box": [1.0, 0.0, 2.0, 1.0], "env.dt": 0.01},
+            "eval.episodes",
+        ),
+        ({"eval.pairs": 10_000, "env.observe_goal": True, "env.dt": 0.01}, "eval.pairs"),
+        ({"train.eval_snapshot_every": 2}, "train.eval_snapshot_every"),  # 5121 snapshots
+        ({"agent.batch_size": 1_000_000}, "agent.batch_size"),
+    ],
+    ids=["buffer", "collector batch", "evaluation", "pairs", "snapshots", "update"],
+)
+def test_an_allocation_beyond_memory_is_refused_naming_the_field_that_sizes_it(
+    overrides, key, monkeypatch
+):
+    from migration import machine
+
+    monkeypatch.setattr(machine, "physical_memory_bytes", lambda: 2 * GIB)
+    validate(train_config())  # the defaults fit in 2 GiB
+    assert_refused(validate, configure(train_config, overrides), key)
+    monkeypatch.setattr(machine, "physical_memory_bytes", lambda: 1024 * GIB)
+    validate(configure(train_config, overrides))
+
+
+def test_more_policy_snapshots_than_an_evaluation_holds_are_refused():
+    # 10240 updates between evaluations (8 batches of 1280 frames, one update a frame)
+    validate(configure(train_config, {"train.eval_snapshot_every": 2}))  # 5121 policies
+    assert_refused(
+        validate,
+        configure(train_config, {"train.eval_snapshot_every": 1}),
+        "train.eval_snapshot_every",
+    )
+
+
+# ------------------------------------------------------------------ devices
+def test_a_cuda_device_is_checked_as_the_solver_checks_it(monkeypatch):
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "device_count", lambda: 1)
+    validate(configure(train_config, {"device": "cuda"}))
+    validate(configure(train_config, {"device": "cuda:0"}))
+    with pytest.raises(ConfigError, match=r"^device='cuda:7' is not allowed: one of the 1 CUDA"):
+        validate(configure(train_config, {"device": "cuda:7"}))
+    for malformed in ("cuda:x", "cuda:-1", "cuda0", " cpu"):  # torch.device would raise
+        assert_refused(validate, configure(train_config, {"device": malformed}), "device")
+        assert_refused(rb_validate, configure(rb_config, {"flow.device": malformed}), "flow.device")
+
+
+# ------------------------------------------------------------------ groups
+def composed(*overrides: str):
+    from hydra import compose, initialize_config_dir
+
+    from migration import schema
+
+    schema.register()
+    conf = str(Path(__file__).resolve().parents[1] / "conf")
+    with initialize_config_dir(config_dir=conf, version_base="1.3"):
+        return compose("train", overrides=list(overrides))
+
+
+@pytest.mark.parametrize("group", ["flow", "agent"])
+def test_a_deleted_or_missing_group_is_one_line_naming_it(group):
+    from omegaconf import OmegaConf
+
+    from migration.schema import typed_config
+
+    with pytest.raises(ConfigError, match=rf"^{group}=None is not allowed: one of .* missing"):
+        typed_config(composed(f"~{group}"))
+    raw = OmegaConf.to_container(composed(), resolve=True)
+    del raw[group]
+    with pytest.raises(ConfigError, match=rf"^{group}=None is not allowed"):
+        typed_config(OmegaConf.create(raw))
+    raw = OmegaConf.to_container(composed(), resolve=True)
+    raw[group] = "sac"  # not a mapping
+    with pytest.raises(ConfigError, match=rf"^{group}='sac' is not allowed"):
+        typed_config(OmegaConf.create(raw))
+    raw = OmegaConf.to_container(composed(), resolve=True)
+    del raw[group]["name"]
+    with pytest.raises(ConfigError, match=rf"^{group}.name=None is not allowed"):
+        typed_config(OmegaConf.create(raw))
+
+
+def test_a_value_of_the_wrong_type_in_a_stored_config_is_one_line_naming_it():
+    from omegaconf import OmegaConf
+
+    from migration.schema import typed_config
+
+    raw = OmegaConf.to_container(composed(), resolve=True)
+    raw["seed"] = "abc"
+    with pytest.raises(ConfigError, match=r"^seed='abc' is not allowed"):
+        typed_config(OmegaConf.create(raw))

@@ -26,6 +26,13 @@ from migration.checks import require
 ACTIVATIONS: dict[str, type[nn.Module]] = {"relu": nn.ReLU, "silu": nn.SiLU, "elu": nn.ELU}
 
 
+MAX_BATCH_SIZE = 1_000_000  # transitions of one gradient update
+# 2 log 2: the entropy of the uniform distribution on the action box [-1, 1]^2, above any that a
+# tanh-squashed Gaussian policy reaches: a target beyond it grows the entropy coefficient alpha
+# without bound
+MAX_TARGET_ENTROPY = 2 * math.log(2)
+
+
 @dataclass
 class SACConfig:
     """Soft Actor-Critic (Haarnoja et al. 2018) through TorchRL's SACLoss."""
@@ -94,7 +101,12 @@ class SACConfig:
         )
         require(0 < self.gamma < 1, f"{prefix}.gamma", self.gamma, "0 < gamma < 1")
         require(0 < self.tau <= 1, f"{prefix}.tau", self.tau, "0 < tau <= 1")
-        require(self.batch_size >= 1, f"{prefix}.batch_size", self.batch_size, ">= 1")
+        require(
+            1 <= self.batch_size <= MAX_BATCH_SIZE,
+            f"{prefix}.batch_size",
+            self.batch_size,
+            f"1..{MAX_BATCH_SIZE:.0e}",
+        )
         require(
             self.buffer_size >= self.batch_size,
             f"{prefix}.buffer_size",
@@ -107,6 +119,13 @@ class SACConfig:
             f"{prefix}.max_alpha",
             self.max_alpha,
             f"null or >= alpha_init={self.alpha_init}",
+        )
+        require(
+            self.target_entropy < MAX_TARGET_ENTROPY,
+            f"{prefix}.target_entropy",
+            self.target_entropy,
+            f"< 2 log 2 = {MAX_TARGET_ENTROPY:.4g}, the entropy of the uniform distribution on the "
+            "action box [-1, 1]^2, above any the policy reaches",
         )
         require(
             self.loss_function in ("l2", "smooth_l1"),
