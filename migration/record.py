@@ -16,10 +16,11 @@ from pathlib import Path
 
 import hydra
 import torch
+from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from migration.cases import register_flows
-from migration.checks import ConfigError
+from migration.checks import ConfigError, require
 from migration.flows.lbm import SimulationDiverged
 from migration.flows.rayleigh_benard import (
     CorruptRecording,
@@ -27,6 +28,7 @@ from migration.flows.rayleigh_benard import (
     ensure_recording,
     metadata_path,
 )
+from migration.run_folder import remove_if_unused
 
 # --------------------------------------------------------------------------------- app
 register_flows()  # flow=rayleigh_benard, the recorded flow's schema (migration.cases)
@@ -44,12 +46,37 @@ def summary_line(path: Path) -> str:
     )
 
 
+def check_app(config: DictConfig) -> RecordedRayleighBenardConfig:
+    """The app's own fields (``threads``, ``progress``, ``debug``) and its flow, checked before
+    any work; a bad value is a :class:`ConfigError` naming it."""
+    threads = config.get("threads")
+    require(
+        isinstance(threads, int) and not isinstance(threads, bool) and 1 <= threads <= 1024,
+        "threads",
+        threads,
+        "an integer in 1..1024",
+    )
+    for name in ("progress", "debug"):
+        value = config.get(name)
+        require(isinstance(value, bool), name, value, "true or false")
+    flow = None if OmegaConf.is_missing(config, "flow") else config.get("flow")
+    require(isinstance(flow, DictConfig), "flow", flow, "the recorded flow, flow=rayleigh_benard")
+    cfg = OmegaConf.to_object(flow)
+    require(
+        isinstance(cfg, RecordedRayleighBenardConfig),
+        "flow",
+        getattr(cfg, "name", cfg),
+        "the recorded flow, flow=rayleigh_benard",
+    )
+    return cfg
+
+
 @hydra.main(version_base=None, config_path="../conf", config_name="record")
 def main(config: DictConfig) -> None:
-    torch.set_num_threads(config.threads)
-    debug = bool(config.get("debug", False))
+    debug = config.get("debug") is True
     try:
-        cfg: RecordedRayleighBenardConfig = OmegaConf.to_object(config.flow)
+        cfg = check_app(config)
+        torch.set_num_threads(config.threads)
         started = time.perf_counter()
         path = ensure_recording(cfg, progress=config.progress)
         found_s = time.perf_counter() - started
@@ -57,6 +84,11 @@ def main(config: DictConfig) -> None:
         if debug:
             raise
         print(f"error: {error}", file=sys.stderr)
+        if isinstance(error, ConfigError):  # refused before any work: leave no folder
+            hydra_run = HydraConfig.get()
+            remove_if_unused(
+                Path(hydra_run.runtime.output_dir), {".hydra", f"{hydra_run.job.name}.log"}
+            )
         sys.exit(2 if isinstance(error, ConfigError) else 1)
     print(summary_line(path))
     print(f"ready in {found_s:.1f} s")

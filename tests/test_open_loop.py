@@ -1,13 +1,15 @@
 """The open-loop reference: replaying a schedule and the cross-entropy search on the real reward."""
 
 import json
+import subprocess
+import sys
 
 import pytest
 import torch
 
 from migration.rollouts import evaluate_policy
 from migration.schedule_search import OpenLoopPolicy, SearchSettings, cross_entropy_search
-from tests.conftest import run_in_process
+from tests.conftest import ROOT, run_in_process
 from tests.test_env import UniformFlow, make_env
 
 STILL_WATER = dict(start=(1.0, 0.5), goal=(0.5, 0.5), t_max=10.0, dt=0.1)
@@ -64,3 +66,69 @@ def test_open_loop_command_names_a_missing_run_folder(tmp_path):
     result = run_in_process("migration.open_loop", str(tmp_path / "nowhere"))
     assert result.returncode == 1
     assert "nowhere" in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize(
+    "argv, option",
+    [
+        (["--seed", "-1"], "--seed"),
+        (["--seed", str(2**63)], "--seed"),
+        (["--seed", str(2**64)], "--seed"),
+        (["--seed", "x"], "--seed"),
+        (["--population", "1e11"], "--population"),
+        (["--population", "100000000000"], "--population"),
+        (["--population", "1"], "--population"),
+        (["--iterations", "0"], "--iterations"),
+        (["--iterations", "1000000"], "--iterations"),
+    ],
+)
+def test_an_argument_out_of_range_is_refused_naming_the_option(tmp_path, argv, option):
+    result = run_in_process("migration.open_loop", str(tmp_path), *argv)
+    assert result.returncode == 2
+    error = result.stderr.strip().splitlines()[-1]
+    assert error.startswith(f"python -m migration.open_loop: error: argument {option}: ")
+    assert list(tmp_path.iterdir()) == []  # refused before anything was read or written
+
+
+HOLD_THE_LOCK = """
+import sys
+from migration.run_folder import RunFolder
+with RunFolder(sys.argv[1]).writer_lock():
+    print("held", flush=True)
+    sys.stdin.read()
+"""
+
+
+def test_a_run_folder_another_process_writes_into_is_refused_before_any_work(tmp_path):
+    run_dir = tmp_path / "run"
+    (run_dir / ".hydra").mkdir(parents=True)
+    (run_dir / ".hydra" / "config.yaml").write_text("not: read\n")  # refused before reading
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLD_THE_LOCK, str(run_dir)],
+        cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        result = run_in_process("migration.open_loop", str(run_dir), "--iterations", "1")
+    finally:
+        holder.communicate("", timeout=60)
+    assert result.returncode == 1
+    assert result.stderr.strip().splitlines() == [
+        f"error: {run_dir} is in use by process {holder.pid} (a training or an evaluation "
+        "writing into it); wait for it to end or stop it"
+    ]
+    assert not (run_dir / "open_loop").exists()
+
+
+def test_a_search_beyond_memory_is_refused_naming_the_population(carried_run, monkeypatch):
+    from migration import machine
+
+    # room for the run's training (its replay buffer: 66 MB), not for 1e5 episodes of 30 steps
+    monkeypatch.setattr(machine, "physical_memory_bytes", lambda: 200 * 2**20)
+    before = sorted(p.name for p in carried_run.iterdir())
+    result = run_in_process("migration.open_loop", str(carried_run), "--population", "100000")
+    assert result.returncode == 2
+    error = result.stderr.strip().splitlines()[-1]
+    assert error.startswith("python -m migration.open_loop: error: argument --population: ")
+    assert "a search that fits in memory" in error
+    assert sorted(p.name for p in carried_run.iterdir()) == before

@@ -1,5 +1,7 @@
 """``python -m migration.record`` end to end."""
 
+import pytest
+
 from migration.flows.rayleigh_benard import metadata_path
 from tests.conftest import run_in_process
 from tests.flows.rayleigh_benard.helpers import TINY_OVERRIDES
@@ -24,3 +26,25 @@ def test_record_app_refuses_a_bad_value_by_name(tmp_path):
     assert result.returncode == 2
     assert "flow.interval=-1.0 is not allowed" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("threads=0", "threads=0 is not allowed: an integer in 1..1024"),
+        ("threads=1025", "threads=1025 is not allowed: an integer in 1..1024"),
+        ("threads=abc", "threads='abc' is not allowed: an integer in 1..1024"),
+        ("progress=maybe", "progress='maybe' is not allowed: true or false"),
+        ("progress=1", "progress=1 is not allowed: true or false"),
+        ("debug=yes", "debug='yes' is not allowed: true or false"),
+        ("~flow", "flow=None is not allowed: the recorded flow, flow=rayleigh_benard"),
+    ],
+)
+def test_a_bad_value_of_the_app_is_refused_before_any_work(tmp_path, override, message):
+    out = tmp_path / "run"
+    cache = tmp_path / "cache"
+    flow = [] if override == "~flow" else [*TINY_OVERRIDES, f"flow.cache_dir={cache}"]
+    result = run_in_process("migration.record", *flow, override, f"hydra.run.dir={out}")
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [f"error: {message}"]
+    assert not out.exists() and not cache.exists()  # nothing recorded, no folder left

@@ -1,24 +1,37 @@
 """Argument types of the benchmarks' command lines: a value out of range is an argparse error
-naming the option, before any measurement starts."""
+naming the option, before any measurement starts (the types shared with the other command lines
+are :mod:`migration.arguments`')."""
 
 from __future__ import annotations
 
 import argparse
-import math
+from collections.abc import Callable
 
-MAX_SEED = 2**63 - 1  # torch.manual_seed takes a 64-bit integer
+from migration.arguments import (
+    MAX_SEED,
+    int_in,
+    output_file,
+    positive_int,
+    positive_seconds,
+    thread_count,
+)
+
+__all__ = [
+    "MAX_SEED",
+    "MAX_SEEDS",
+    "int_in",
+    "ints_in",
+    "output_file",
+    "positive_int",
+    "positive_ints",
+    "positive_seconds",
+    "seeds",
+    "thread_count",
+    "thread_counts",
+    "torch_device",
+]
+
 MAX_SEEDS = 10_000  # seeds one benchmark trains
-
-
-def positive_int(text: str) -> int:
-    """An integer >= 1 (a count, a size)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} is not allowed: an integer >= 1")
-    return value
 
 
 def positive_ints(text: str) -> str:
@@ -29,15 +42,20 @@ def positive_ints(text: str) -> str:
     return text
 
 
-def positive_seconds(text: str) -> float:
-    """A finite number of seconds > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"{text!r} is not allowed: a finite number > 0")
-    return value
+def ints_in(low: int, high: int) -> Callable[[str], str]:
+    """The type of a comma-separated list of integers in ``low..high``; returned as given."""
+    one = int_in(low, high)
+
+    def parse(text: str) -> str:
+        for part in text.split(","):
+            one(part)
+        return text
+
+    parse.__name__ = f"ints_in_{low}_{high}"
+    return parse
+
+
+thread_counts = ints_in(1, 1024)  # torch intra-op thread counts
 
 
 def seeds(text: str) -> str:

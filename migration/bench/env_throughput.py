@@ -26,7 +26,7 @@ from collections.abc import Callable
 import torch
 from torchrl.collectors import Collector
 
-from migration.bench.arguments import positive_int, positive_ints
+from migration.bench.arguments import ints_in, output_file, positive_int, thread_count
 from migration.bench.results import Record, command_line, emit
 from migration.envs import MigrationEnv, TaskParams
 from migration.flows.double_gyre import DoubleGyre
@@ -112,22 +112,37 @@ def measure(num_agents: int, rounds: int, steps: int | None = None) -> list[Reco
     ]
 
 
+QUICK = {"agents": "1,64", "rounds": 3}  # --quick, where the option is not given
+DEFAULTS = {"agents": "1,64,1024,4096,16384", "rounds": 7}
+MAX_AGENTS = 100_000  # as env.num_agents allows
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.bench env", description=__doc__)
-    parser.add_argument("--json", help="write the records to this file")
-    parser.add_argument("--quick", action="store_true", help="two small N, a few steps")
+    parser.add_argument("--json", type=output_file, help="write the records to this file")
     parser.add_argument(
-        "--agents", type=positive_ints, default="1,64,1024,4096,16384", help="numbers of agents N"
+        "--quick",
+        action="store_true",
+        help=f"a few steps, and where not given --agents {QUICK['agents']} --rounds "
+        f"{QUICK['rounds']}",
     )
     parser.add_argument(
-        "--rounds", type=positive_int, default=7, help="interleaved rounds per figure"
+        "--agents",
+        type=ints_in(1, MAX_AGENTS),
+        help=f"numbers of agents N (default {DEFAULTS['agents']})",
     )
-    parser.add_argument("--threads", type=positive_int, default=1, help="torch intra-op threads")
+    parser.add_argument(
+        "--rounds",
+        type=positive_int,
+        help=f"interleaved rounds per figure (default {DEFAULTS['rounds']})",
+    )
+    parser.add_argument("--threads", type=thread_count, default=1, help="torch intra-op threads")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    agents, rounds, steps = [int(n) for n in args.agents.split(",")], args.rounds, None
-    if args.quick:
-        agents, rounds, steps = [1, 64], 3, 10
+    preset = QUICK if args.quick else DEFAULTS  # an option given on the command line wins
+    agents = [int(n) for n in (args.agents or preset["agents"]).split(",")]
+    rounds = args.rounds or preset["rounds"]
+    steps = 10 if args.quick else None
     records = []
     for num_agents in agents:
         records += measure(num_agents, rounds, steps)

@@ -25,9 +25,10 @@ from collections.abc import Callable
 import torch
 from torch import Tensor
 
-from migration.bench.arguments import positive_int, torch_device
+from migration.bench.arguments import int_in, output_file, positive_int, thread_count, torch_device
 from migration.bench.results import Record, command_line, emit
 from migration.flows.lbm.layout import PaddedLayout
+from migration.flows.lbm.rb_schema import memory_bytes
 from migration.flows.lbm.solver import DTYPES
 from migration.flows.lbm.stencils import POPULATIONS_PER_NODE
 from migration.flows.lbm.step import (
@@ -133,29 +134,53 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
+QUICK = {"nx": 64, "ny": 32, "steps": ROUNDS}  # --quick, where the option is not given
+DEFAULTS = {"nx": 512, "ny": 256, "steps": 400}
+MAX_NODES_ACROSS = 1_000_000
+# Lattice states held at once: two of the fused step, the random one they start from, the
+# reference step's input and output, and the state-sized copy's two buffers.
+STATES_HELD = 7
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.bench lbm", description=__doc__)
-    parser.add_argument("--json", help="write the records to this file")
+    parser.add_argument("--json", type=output_file, help="write the records to this file")
     parser.add_argument(
-        "--threads", type=positive_int, default=None, help="torch threads (default: all)"
+        "--threads", type=thread_count, default=None, help="torch threads (default: all)"
     )
-    parser.add_argument("--nx", type=positive_int, default=512)
-    parser.add_argument("--ny", type=positive_int, default=256)
-    parser.add_argument("--steps", type=positive_int, default=400)
+    across = int_in(1, MAX_NODES_ACROSS)
+    parser.add_argument("--nx", type=across, help=f"nodes across (default {DEFAULTS['nx']})")
+    parser.add_argument("--ny", type=across, help=f"nodes up (default {DEFAULTS['ny']})")
+    parser.add_argument(
+        "--steps", type=positive_int, help=f"steps timed (default {DEFAULTS['steps']})"
+    )
     parser.add_argument("--dtype", choices=sorted(DTYPES), default="float32")
     parser.add_argument("--device", type=torch_device, default="cpu")
     parser.add_argument("--no-eager", action="store_true", help="skip the eager step")
     parser.add_argument(
-        "--quick", action="store_true", help="a 64 x 32 lattice, the eager step only"
+        "--quick",
+        action="store_true",
+        help="the eager step only, and where not given a 64 x 32 lattice and "
+        f"{QUICK['steps']} steps",
     )
     args = parser.parse_args(argv)
-    if args.quick:
-        args.nx, args.ny, args.steps = 64, 32, ROUNDS
+    preset = QUICK if args.quick else DEFAULTS  # an option given on the command line wins
+    for name, value in preset.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
+    itemsize = torch.empty((), dtype=DTYPES[args.dtype]).element_size()
+    need = STATES_HELD * POPULATIONS_PER_NODE * (args.nx + 2) * (args.ny + 2) * itemsize
+    need += 0 if args.quick else 2 << 30  # the two buffers of the copy of 1 GiB
+    have = memory_bytes(args.device)
+    if need > 0.8 * have:
+        parser.error(
+            f"argument --nx, --ny: {args.nx} x {args.ny} is not allowed: a lattice that fits "
+            f"in memory: {need / 2**30:.3g} GiB asked, {have / 2**30:.3g} GiB here"
+        )
     if args.threads:
         torch.set_num_threads(args.threads)
     device, dtype = torch.device(args.device), DTYPES[args.dtype]
     shape = (args.ny, args.nx)
-    itemsize = torch.empty((), dtype=dtype).element_size()
     layout = PaddedLayout(args.ny, args.nx, itemsize)
     bytes_per_node = POPULATIONS_PER_NODE * 2 * itemsize
     state_bytes = POPULATIONS_PER_NODE * layout.size * itemsize

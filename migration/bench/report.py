@@ -25,6 +25,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from migration.atomic import write_text_atomic
+from migration.bench.arguments import output_file
 from migration.bench.results import COMMAND_PREFIX, COMMAND_UNIT, MACHINE_PREFIX
 
 RECORDS = Path("docs/records")  # relative to the repository root, where the commands run
@@ -323,14 +324,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--records", type=Path, default=RECORDS, help=f"the record files (default {RECORDS})"
     )
-    parser.add_argument("--out", type=Path, default=PAGE, help=f"the page (default {PAGE})")
+    parser.add_argument("--out", type=output_file, default=PAGE, help=f"the page (default {PAGE})")
     args = parser.parse_args(argv)
     try:
         page = render(args.records)
     except MalformedRecords as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(2) from None
-    write_text_atomic(args.out, page)
+    write_text_atomic(Path(args.out), page)
     print(f"wrote {args.out} ({page.count(chr(10))} lines)")
 
 

@@ -50,9 +50,10 @@ from migration.agents.sac import (
     make_qvalue,
     make_update,
 )
-from migration.bench.arguments import positive_int, positive_ints
+from migration.bench.arguments import ints_in, output_file, positive_int, thread_counts
 from migration.bench.results import Record, command_line, emit
 from migration.build import make_replay_buffer
+from migration.machine import physical_memory_bytes
 
 OBSERVATION_SIZE, ACTION_SIZE = 7, 2  # the double gyre's observation with the goal vector
 MODES = ("eager", "fused", "bf16", "compiled")
@@ -208,38 +209,69 @@ def replay_draws(stored: int, batch_size: int, threads: int, rounds: int) -> lis
     ]
 
 
+# What --quick measures, and the defaults, of each option not given on the command line.
+QUICK = {
+    "widths": "16",
+    "batches": "32",
+    "threads": "1",
+    "modes": "eager,fused",
+    "activations": "relu",
+    "rounds": 3,
+    "updates": 4,
+    "stored": 4096,
+}
+DEFAULTS = {
+    "widths": "64,256",
+    "batches": "256,1024",
+    "threads": "1,2",
+    "modes": ",".join(MODES),
+    "activations": "relu,silu",
+    "rounds": 7,
+    "updates": 20,
+    "stored": 600_000,
+}
+
+
+def replay_buffers_bytes(stored: int) -> int:
+    """Bytes of the two replay buffers :func:`replay_draws` fills (a transition of
+    :func:`replay_batch` and the prioritized sampler's two float64 trees per entry)."""
+    one = replay_batch(1, torch.Generator().manual_seed(0))
+    transition = sum(t.numel() * t.element_size() for t in one.values(True, True))
+    return 2 * max(stored, SACConfig.buffer_size) * (transition + 16)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.bench sac", description=__doc__)
-    parser.add_argument("--json", help="write the records to this file")
-    parser.add_argument("--quick", action="store_true", help="tiny networks, a few updates")
+    parser.add_argument("--json", type=output_file, help="write the records to this file")
     parser.add_argument(
-        "--widths", type=positive_ints, default="64,256", help="hidden layer widths (2 layers)"
+        "--quick",
+        action="store_true",
+        help="tiny networks, a few updates: for each option not given, "
+        + " ".join(f"--{k} {v}" for k, v in QUICK.items()),
     )
-    parser.add_argument(
-        "--batches", type=positive_ints, default="256,1024", help="replay batch sizes"
-    )
-    parser.add_argument(
-        "--threads", type=positive_ints, default="1,2", help="torch intra-op thread counts"
-    )
-    parser.add_argument("--modes", default=",".join(MODES), help=f"some of {MODES}")
-    parser.add_argument("--activations", default="relu,silu", help=f"some of {tuple(ACTIVATIONS)}")
-    parser.add_argument(
-        "--rounds", type=positive_int, default=7, help="interleaved rounds per figure"
-    )
-    parser.add_argument(
-        "--updates", type=positive_int, default=20, help="updates per mode and round"
-    )
-    parser.add_argument(
-        "--stored",
-        type=positive_int,
-        default=600_000,
-        help="transitions in the replay buffer the draws are timed from",
-    )
+
+    def option(name: str, kind, what: str) -> None:
+        parser.add_argument(f"--{name}", type=kind, help=f"{what} (default {DEFAULTS[name]})")
+
+    option("widths", ints_in(1, 4096), "hidden layer widths (2 layers), as agent.hidden_sizes")
+    option("batches", ints_in(1, 1_000_000), "replay batch sizes")
+    option("threads", thread_counts, "torch intra-op thread counts")
+    option("modes", str, f"some of {MODES}")
+    option("activations", str, f"some of {tuple(ACTIVATIONS)}")
+    option("rounds", positive_int, "interleaved rounds per figure")
+    option("updates", positive_int, "updates per mode and round")
+    option("stored", positive_int, "transitions in the replay buffer the draws are timed from")
     args = parser.parse_args(argv)
-    if args.quick:
-        args.widths, args.batches, args.threads = "16", "32", "1"
-        args.modes, args.rounds, args.updates, args.activations = "eager,fused", 3, 4, "relu"
-        args.stored = 4096
+    preset = QUICK if args.quick else DEFAULTS  # an option given on the command line wins
+    for name, value in preset.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
+    need, have = replay_buffers_bytes(args.stored), physical_memory_bytes()
+    if need > 0.8 * have:
+        parser.error(
+            f"argument --stored: {str(args.stored)!r} is not allowed: replay buffers that fit "
+            f"in memory: {need / 2**30:.3g} GiB asked, {have / 2**30:.3g} GiB here"
+        )
     modes, activations = args.modes.split(","), args.activations.split(",")
     for asked, known, what in ((modes, MODES, "modes"), (activations, ACTIVATIONS, "activations")):
         unknown = sorted(set(asked) - set(known))

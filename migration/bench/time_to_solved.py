@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from migration.bench.arguments import positive_seconds, seeds
+from migration.bench.arguments import output_file, positive_seconds, seeds
 from migration.bench.results import Record, command_line, emit
 from migration.logs import PHASES, read_evaluations
 from migration.run_folder import RunFolder
@@ -171,7 +171,7 @@ def summary_records(results: list[dict[str, Any]]) -> list[Record]:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.bench train", description=__doc__)
-    parser.add_argument("--json", help="write the records to this file")
+    parser.add_argument("--json", type=output_file, help="write the records to this file")
     parser.add_argument(
         "--seeds", type=seeds, default="0", help="seeds, e.g. 0-4 or 0,2,3 (default 0)"
     )
