@@ -21,6 +21,13 @@ Reads every job of a ``python -m migration.train -m ...`` sweep (its ``.hydra/ov
 The jobs expected are those Hydra's basic sweeper makes of ``multirun.yaml`` (the sweeper's
 params and the command line), in folders ``<multirun dir>/<job number>`` (``hydra.sweep.subdir``
 of conf/train.yaml), so a job that left no folder is listed too; a job is never dropped.
+
+A sweep's folder is read as received input: a job whose ``metrics.json``, ``evaluations.csv``,
+``failed.json`` or ``.hydra/overrides.yaml`` does not parse or holds what those files never hold
+is listed as failed with a one-line note saying which and why, and the summary is written for
+the others. Nothing read is resolved: a ``${...}`` in ``multirun.yaml`` or a job's
+``overrides.yaml`` stays as written (the YAML is read as text), and a job's ``config.yaml`` is
+read only through :func:`migration.persistence.stored_config`, for the trajectory figure.
 """
 
 from __future__ import annotations
@@ -37,15 +44,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
 from hydra.core.override_parser.overrides_parser import OverridesParser
-from omegaconf import OmegaConf
+from hydra.errors import HydraException
 from tqdm import tqdm
 
 from migration.atomic import write_text_atomic
+from migration.checks import DamagedFileError, one_line
 from migration.logs import read_episodes, read_evaluations
 from migration.persistence import stored_config
-from migration.run_folder import RunFolder
+from migration.run_folder import CHECKPOINTS, RunFolder
 
 METRIC_COLUMNS = (
     "success_rate",
@@ -86,19 +95,60 @@ def _parse(overrides: list[str]) -> OrderedDict:
     return OrderedDict((o.key_or_group, o) for o in parsed)
 
 
+def read_yaml(path: Path) -> Any:
+    """A YAML file as plain data, nothing in it resolved (``${...}`` stays text); one that does
+    not parse is a :class:`DamagedFileError` naming it."""
+    try:
+        return yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as error:
+        raise DamagedFileError(f"{path} is damaged ({one_line(error)})") from None
+
+
+def read_override_list(path: Path, where: str = "") -> list[str]:
+    """A list of Hydra overrides ``key=value`` as written (``overrides.yaml``, or ``where`` in
+    ``multirun.yaml``), each parsed by Hydra's parser; anything else is damaged."""
+    data = read_yaml(path) if not where else where_in(read_yaml(path), path, where)
+    if data is None:
+        return []
+    if not isinstance(data, list) or not all(isinstance(o, str) for o in data):
+        raise DamagedFileError(f"{path} is damaged: {where or 'it'} is not a list of overrides")
+    try:
+        _parse(data)
+    except HydraException as error:
+        raise DamagedFileError(f"{path} is damaged ({one_line(error)})") from None
+    return data
+
+
+def where_in(data: Any, path: Path, where: str) -> Any:
+    """``data[a][b]...`` for ``where`` ``a.b...``; None where a key is absent."""
+    for key in where.split("."):
+        if data is None:
+            return None
+        if not isinstance(data, dict):
+            raise DamagedFileError(f"{path} is damaged: no mapping above {where}")
+        data = data.get(key)
+    return data
+
+
 def expected_jobs(sweep_dir: Path) -> tuple[list[dict[str, str]], list[str]]:
     """The jobs' overrides ``[{key: value text}]`` in job order and the swept keys, as Hydra's
-    basic sweeper made them of ``multirun.yaml``; none where there is no ``multirun.yaml``."""
+    basic sweeper made them of ``multirun.yaml``; none where there is no ``multirun.yaml``.
+    A ``multirun.yaml`` that does not parse is a :class:`DamagedFileError`."""
     path = sweep_dir / "multirun.yaml"
     if not path.is_file():
         return [], []
-    hydra = OmegaConf.load(path).hydra
-    params = [f"{k}={v}" for k, v in (hydra.sweeper.get("params") or {}).items()]
-    arguments = params + list(hydra.overrides.task)
-    swept = [key for key, o in _parse(arguments).items() if o.is_sweep_override()]
-    batches = BasicSweeper.split_arguments(
-        OverridesParser.create().parse_overrides(arguments), None
-    )
+    params = where_in(read_yaml(path), path, "hydra.sweeper.params") or {}
+    if not isinstance(params, dict):
+        raise DamagedFileError(f"{path} is damaged: hydra.sweeper.params is not a mapping")
+    arguments = [f"{k}={_text(v)}" for k, v in params.items()]
+    arguments += read_override_list(path, "hydra.overrides.task")
+    try:
+        swept = [key for key, o in _parse(arguments).items() if o.is_sweep_override()]
+        batches = BasicSweeper.split_arguments(
+            OverridesParser.create().parse_overrides(arguments), None
+        )
+    except HydraException as error:
+        raise DamagedFileError(f"{path} is damaged ({one_line(error)})") from None
     jobs = [
         {key.lstrip("+"): value for key, value in (o.split("=", 1) for o in job)}
         for batch in batches
@@ -107,28 +157,105 @@ def expected_jobs(sweep_dir: Path) -> tuple[list[dict[str, str]], list[str]]:
     return jobs, swept
 
 
+def _text(value: Any) -> str:
+    """A sweeper parameter's YAML value as the override text Hydra read it from."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    return "null" if value is None else str(value)
+
+
+def read_metrics(path: Path) -> dict[str, Any]:
+    """``eval/metrics.json``: a mapping with a ``success_rate`` in [0, 1], each metric of
+    :data:`METRIC_COLUMNS` it has a finite number or null, its ``checkpoint`` (where it has one)
+    one of the run's; anything else is a :class:`DamagedFileError`."""
+    metrics = read_json(path)
+    if not isinstance(metrics, dict):
+        raise DamagedFileError(f"{path} is damaged: not a mapping of metrics")
+    if "success_rate" not in metrics:
+        raise DamagedFileError(f"{path} is damaged: it has no success_rate")
+    for key in METRIC_COLUMNS:
+        value = metrics.get(key)
+        number = isinstance(value, int | float) and not isinstance(value, bool)
+        if not (value is None or number) or (key == "success_rate" and value is None):
+            raise DamagedFileError(f"{path} is damaged: {key}={value!r} is not a number")
+    if not 0 <= metrics["success_rate"] <= 1:
+        rate = metrics["success_rate"]
+        raise DamagedFileError(f"{path} is damaged: success_rate={rate!r} is not a share")
+    checkpoint = metrics.get("checkpoint", BEST_DEFAULT)
+    if checkpoint not in CHECKPOINTS:
+        raise DamagedFileError(
+            f"{path} is damaged: checkpoint={checkpoint!r} is not one of {list(CHECKPOINTS)}"
+        )
+    return metrics
+
+
+BEST_DEFAULT = "best.pt"  # the checkpoint of a metrics file that names none
+
+
+def read_failed(path: Path) -> str:
+    """The one-line reason a job's ``failed.json`` gives (its ``error``)."""
+    failed = read_json(path)
+    error = failed.get("error") if isinstance(failed, dict) else None
+    if not isinstance(error, str):
+        raise DamagedFileError(f"{path} is damaged: no error message")
+    return error.strip().splitlines()[0][:300] if error.strip() else "failed"
+
+
+def read_json(path: Path) -> Any:
+    """A JSON file; one that does not parse, or holds NaN or an infinity, is damaged."""
+
+    def refuse(constant: str) -> None:
+        raise ValueError(f"{constant} is not a number JSON holds")
+
+    try:
+        return json.loads(path.read_text(), parse_constant=refuse)
+    except (ValueError, UnicodeDecodeError) as error:
+        raise DamagedFileError(f"{path} is damaged ({one_line(error)})") from None
+
+
 def read_job(number: int, folder: Path, overrides: dict[str, str]) -> Job:
     """A job's results: ``eval/metrics.json`` and ``evaluations.csv``; its own
-    ``.hydra/overrides.yaml`` where it has one."""
+    ``.hydra/overrides.yaml`` where it has one. A file of these that is damaged makes the job
+    a failed one, its note naming the file and why."""
     job = Job(number, folder, overrides)
-    own = folder / ".hydra" / "overrides.yaml"
-    if own.is_file():
-        job.overrides = {
-            key.lstrip("+"): o.get_value_element_as_str()
-            for key, o in _parse(list(OmegaConf.load(own))).items()
-        }
     run = RunFolder(folder)
     metrics = run.metrics_json(run.eval_dir(FINAL, FINAL))  # eval/: of the policy training ended on
     if not folder.is_dir():
         job.note = "no job folder"
-    elif metrics.is_file():
-        job.metrics = json.loads(metrics.read_text())
-    elif run.failed_json.is_file():
-        job.note = json.loads(run.failed_json.read_text()).get("error", "failed")
-    else:
-        job.note = f"no {metrics.relative_to(folder)}"
-    job.evaluations = read_evaluations(run.evaluations_csv)
+        return job
+    try:
+        own = folder / ".hydra" / "overrides.yaml"
+        if own.is_file():
+            parsed = _parse(read_override_list(own))
+            sweeps = [o.input_line for o in parsed.values() if o.is_sweep_override()]
+            if sweeps:
+                raise DamagedFileError(
+                    f"{own} is damaged: a job's overrides hold no sweep {sweeps}"
+                )
+            job.overrides = {  # each value as written, as multirun.yaml's (expected_jobs)
+                key.lstrip("+"): o.input_line.partition("=")[2] for key, o in parsed.items()
+            }
+        if metrics.is_file():
+            job.metrics = read_metrics(metrics)
+        elif run.failed_json.is_file():
+            job.note = read_failed(run.failed_json)
+        else:
+            job.note = f"no {metrics.relative_to(folder)}"
+        job.evaluations = read_evaluations(run.evaluations_csv)
+        for row in job.evaluations:
+            for key in ("frames", "wall_time"):
+                if row.get(key) is not None and not math.isfinite(row[key]):
+                    raise DamagedFileError(f"{run.evaluations_csv} is damaged: {key} not finite")
+    except DamagedFileError as error:
+        job.metrics, job.evaluations = None, []
+        job.note = one_line_note(str(error), folder)
     return job
+
+
+def one_line_note(message: str, folder: Path) -> str:
+    """``message`` on one line, its paths relative to the job's ``folder``."""
+    text = " ".join(message.split()).replace(f"{folder}/", "")
+    return text[:300]
 
 
 def read_sweep(sweep_dir: str | Path) -> tuple[list[Job], list[str]]:
@@ -183,7 +310,7 @@ def bootstrap_ci(
 
 # ------------------------------------------------------------------------------ tables
 def first_solved(evaluations: list[dict[str, Any]]) -> dict[str, Any] | None:
-    return next((row for row in evaluations if row["solved"]), None)
+    return next((row for row in evaluations if row.get("solved")), None)
 
 
 def job_row(job: Job, swept: list[str]) -> dict[str, Any]:
@@ -197,8 +324,8 @@ def job_row(job: Job, swept: list[str]) -> dict[str, Any]:
         **{key: metrics.get(key) for key in METRIC_COLUMNS},
         "frames": last.get("frames"),
         "wall_time": last.get("wall_time"),
-        "frames_to_solved": solved and solved["frames"],
-        "wall_time_to_solved": solved and solved["wall_time"],
+        "frames_to_solved": solved and solved.get("frames"),
+        "wall_time_to_solved": solved and solved.get("wall_time"),
         "note": job.note,
     }
 
@@ -225,8 +352,16 @@ def training_curves(jobs: list[Job], rows: list[dict[str, Any]], keys: list[str]
         episodes_csv = RunFolder(job.folder).episodes_csv
         if episodes_csv.is_file():
             label = ", ".join(f"{k}={row[k]}" for k in keys) or "all"
-            curves.setdefault(label, []).append(read_episodes(episodes_csv))
+            try:
+                curves.setdefault(label, []).append(read_episodes(episodes_csv))
+            except DamagedFileError as error:
+                warn(job, "no training curve", error)
     return curves
+
+
+def warn(job: Job, what: str, error: BaseException) -> None:
+    """One line on stderr: a figure leaves out ``job``, and why."""
+    tqdm.write(f"warning: job {job.number}: {what} ({one_line(error)})", file=sys.stderr)
 
 
 def group_rows(rows: list[dict[str, Any]], keys: list[str]) -> list[dict[str, Any]]:
@@ -271,6 +406,11 @@ def _cell(value: Any) -> str:
     return str(value)
 
 
+def _markdown_cell(value: Any) -> str:
+    """A table cell: a ``|`` in a value (a received note or override) does not split it."""
+    return _cell(value).replace("|", "\\|")
+
+
 def csv_text(rows: list[dict[str, Any]]) -> str:
     text = io.StringIO()
     writer = csv.writer(text)
@@ -285,7 +425,7 @@ def markdown_table(rows: list[dict[str, Any]]) -> str:
         return "(none)\n"
     header = list(rows[0])
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(_cell(row[k]) for k in header) + " |" for row in rows]
+    lines += ["| " + " | ".join(_markdown_cell(row[k]) for k in header) + " |" for row in rows]
     return "\n".join(lines) + "\n"
 
 
@@ -311,11 +451,14 @@ def trajectory_panels(jobs: list[Job], rows: list[dict[str, Any]], keys: list[st
     panels = []
     for title, job in tqdm(chosen, desc="trajectories", unit="job", leave=False):
         run = RunFolder(job.folder)
-        cfg = stored_config(run)
-        env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
-        evaluation = evaluate_actor(
-            env, build.load_policy(cfg, env, run.checkpoint(job.metrics["checkpoint"]))
-        )
+        try:  # a received job's config and checkpoint: refused, never used, where damaged
+            cfg = stored_config(run)
+            env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
+            checkpoint = run.checkpoint(job.metrics.get("checkpoint", BEST_DEFAULT))
+            evaluation = evaluate_actor(env, build.load_policy(cfg, env, checkpoint))
+        except (ValueError, RuntimeError, OSError) as error:
+            warn(job, "no trajectory panel", error)
+            continue
         smart = evaluation.smart[evaluation.best]
         title = f"{title} (seed {cfg.seed})"
         panels.append((title, evaluation.flow, smart, evaluation.start, evaluation.goal))
@@ -373,7 +516,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     try:
         written = summarize(args.sweep_dir, figures=not args.no_figures)
-    except FileNotFoundError as error:
+    except (FileNotFoundError, DamagedFileError) as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(1) from None
     for path in written:

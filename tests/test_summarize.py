@@ -118,3 +118,112 @@ def test_the_command_writes_the_tables_into_the_sweep_folder(sweep_with_failures
 def test_a_folder_without_a_sweep_is_refused(tmp_path):
     with pytest.raises(FileNotFoundError, match="no sweep"):
         summarize(tmp_path, figures=False)
+
+
+# ------------------------------------------------------------------ a sweep received
+DAMAGED = {
+    "metrics not JSON": ("eval/metrics.json", '{"success_rate": 1.0', "metrics.json is damaged"),
+    "metrics a list": ("eval/metrics.json", "[1, 2]", "not a mapping of metrics"),
+    "metrics without success": ("eval/metrics.json", '{"energy_ratio": 0.2}', "no success_rate"),
+    "metrics of a wrong type": (
+        "eval/metrics.json",
+        '{"success_rate": 1.0, "energy_ratio": "abc"}',
+        "energy_ratio='abc' is not a number",
+    ),
+    "metrics with NaN": ("eval/metrics.json", '{"success_rate": NaN}', "metrics.json is damaged"),
+    "metrics beyond a share": ("eval/metrics.json", '{"success_rate": 7}', "is not a share"),
+    "metrics of another checkpoint": (
+        "eval/metrics.json",
+        '{"success_rate": 1.0, "checkpoint": "../../x.pt"}',
+        "checkpoint='../../x.pt' is not one of",
+    ),
+    "evaluations row": ("evaluations.csv", "frames,updates\n12,abc\n", "damaged at line 2"),
+    "evaluations extra cell": ("evaluations.csv", "frames,solved\n12,True,9\n", "damaged at line"),
+    "failed not JSON": ("failed.json", "{oops", "failed.json is damaged"),
+    "failed without error": ("failed.json", '{"type": "ConfigError"}', "no error message"),
+    "failed error a number": ("failed.json", '{"error": 3}', "no error message"),
+    "overrides not YAML": (".hydra/overrides.yaml", "- [unclosed", "overrides.yaml is damaged"),
+    "overrides a mapping": (".hydra/overrides.yaml", "seed: 1\n", "not a list of overrides"),
+    "overrides unparsable": (".hydra/overrides.yaml", "- 'seed=[1,'\n", "overrides.yaml is"),
+    "overrides a sweep": (".hydra/overrides.yaml", "- seed=1,2\n", "hold no sweep ['seed=1,2']"),
+}
+
+
+@pytest.mark.parametrize("name", list(DAMAGED))
+def test_a_job_with_a_damaged_file_is_listed_as_failed_and_the_rest_summarized(
+    sweep_with_failures, name, capsys
+):
+    relative, text, reason = DAMAGED[name]
+    job = sweep_with_failures / "1"
+    if relative == "failed.json":
+        (job / "eval" / "metrics.json").unlink()
+    (job / relative).write_text(text)
+    main([str(sweep_with_failures), "--no-figures"])
+    rows = read_csv(sweep_with_failures / "summary.csv")
+    assert [r["status"] for r in rows] == ["ok", "failed", "failed", "failed", "failed", "failed"]
+    assert reason in rows[1]["note"] and "\n" not in rows[1]["note"]
+    assert str(job) not in rows[1]["note"]  # named within the job's folder
+    assert float(rows[0]["energy_ratio"]) == pytest.approx(0.1)
+    assert "6 jobs, 5 failed" in (sweep_with_failures / "summary.md").read_text()
+    assert capsys.readouterr().err == ""
+
+
+def test_nothing_a_sweep_holds_is_resolved_into_its_summary(tmp_path, monkeypatch):
+    """A ``${...}`` in a job's overrides or in multirun.yaml is shown as written: resolving it
+    would put the environment (or a resolver's output) into the tables."""
+    monkeypatch.setenv("SWEEP_SECRET", "hunter2")
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    multirun = {
+        "hydra": {
+            "sweeper": {"params": {"flow.A": "0.05,${oc.env:SWEEP_SECRET}"}},
+            "overrides": {"task": ["train.total_frames=${oc.env:SWEEP_SECRET}"]},
+        }
+    }
+    (sweep / "multirun.yaml").write_text(yaml.safe_dump(multirun))
+    write_job(sweep, 0, ["flow.A=0.05", "train.total_frames=${oc.env:SWEEP_SECRET}"], metrics(0.1))
+    write_job(sweep, 1, ["flow.A=${oc.env:SWEEP_SECRET}", "seed=${oc.env:SWEEP_SECRET}"])
+    summarize(sweep, figures=False)
+    for name in ("summary.csv", "summary_by_value.csv", "summary.md"):
+        text = (sweep / name).read_text()
+        assert "hunter2" not in text, name
+        assert "${oc.env:SWEEP_SECRET}" in text, name
+    rows = read_csv(sweep / "summary.csv")
+    assert [(r["flow.A"], r["seed"]) for r in rows] == [
+        ("0.05", ""),
+        ("${oc.env:SWEEP_SECRET}", "${oc.env:SWEEP_SECRET}"),
+    ]
+
+
+def test_a_note_with_a_bar_keeps_the_markdown_table_whole(sweep_with_failures):
+    (sweep_with_failures / "2" / "failed.json").write_text(
+        json.dumps({"error": "a | b\nsecond line", "type": "ValueError"})
+    )
+    summarize(sweep_with_failures, figures=False)
+    row = next(line for line in (sweep_with_failures / "summary.md").read_text().splitlines()
+               if line.startswith("| 2 |"))  # fmt: skip
+    assert "a \\| b" in row and "second line" not in row
+    header = (sweep_with_failures / "summary.md").read_text().splitlines()[6]
+    assert row.replace("\\|", "").count("|") == header.count("|")
+
+
+def test_a_damaged_multirun_yaml_is_refused_in_one_line(sweep_with_failures, capsys):
+    (sweep_with_failures / "multirun.yaml").write_text("hydra: [unclosed\n")
+    with pytest.raises(SystemExit) as refused:
+        main([str(sweep_with_failures), "--no-figures"])
+    assert refused.value.code == 1
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "multirun.yaml is damaged" in error[0]
+
+
+def test_a_job_whose_run_cannot_be_read_back_is_left_out_of_the_figures(tmp_path, capsys):
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    write_job(sweep, 0, ["flow.A=0.05", "seed=0"], metrics(0.1))  # no .hydra/config.yaml
+    write_job(sweep, 1, ["flow.A=0.12", "seed=0"], metrics(0.2))
+    (sweep / "1" / "episodes.csv").write_text("frame,return,outcome,released_at_start\n1,x,y,1\n")
+    written = summarize(sweep, figures=True)
+    assert sweep / "summary.csv" in written and sweep / "Fig-sweep-energy-ratio.png" in written
+    warnings = [line for line in capsys.readouterr().err.splitlines() if "warning: job" in line]
+    assert any(w.startswith("warning: job 0: no trajectory panel") for w in warnings)
+    assert any("job 1: no training curve" in w and "episodes.csv" in w for w in warnings)
