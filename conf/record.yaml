@@ -11,6 +11,9 @@ progress: true    # the tqdm bar, in free-fall time
 debug: false      # show tracebacks of config and recording errors
 
 hydra:
+  callbacks:
+    start_guard:  # checks the output folder and remembers it before Hydra writes into it
+      _target_: migration.hydra_start.StartGuard
   run:
     dir: outputs/record/${now:%Y-%m-%d_%H-%M-%S}
   sweep:

@@ -4,6 +4,9 @@ defaults:
   - _self_
 
 hydra:
+  callbacks:
+    start_guard:  # checks the output folder and remembers it before Hydra writes into it
+      _target_: migration.hydra_start.StartGuard
   run:
     dir: outputs/simulate/${now:%Y-%m-%d_%H-%M-%S}
   sweep:

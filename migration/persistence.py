@@ -191,7 +191,7 @@ def stored_config(run: RunFolder) -> schema.TrainConfig:
         raw.train.threads = (saved or {}).get("train", {}).get("threads", 2)
     refuse_interpolations(raw, str(run.config_yaml))
     config = typed_stored_config(raw, str(run.config_yaml))
-    schema.validate(config)
+    schema.validate(config, training=False)  # a resume validates it again, as a training
     if isinstance(saved, dict):
         compare_with_checkpoint(config, saved, run)
     return config

@@ -28,7 +28,7 @@ from migration.flows.rayleigh_benard import (
     ensure_recording,
     metadata_path,
 )
-from migration.run_folder import remove_if_unused
+from migration.hydra_start import undo_start
 
 # --------------------------------------------------------------------------------- app
 register_flows()  # flow=rayleigh_benard, the recorded flow's schema (migration.cases)
@@ -85,10 +85,7 @@ def main(config: DictConfig) -> None:
             raise
         print(f"error: {error}", file=sys.stderr)
         if isinstance(error, ConfigError):  # refused before any work: leave no folder
-            hydra_run = HydraConfig.get()
-            remove_if_unused(
-                Path(hydra_run.runtime.output_dir), {".hydra", f"{hydra_run.job.name}.log"}
-            )
+            undo_start(Path(HydraConfig.get().runtime.output_dir))
         sys.exit(2 if isinstance(error, ConfigError) else 1)
     print(summary_line(path))
     print(f"ready in {found_s:.1f} s")

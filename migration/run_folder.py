@@ -130,11 +130,6 @@ class RunFolder:
         """The metrics file of an evaluation folder (``eval/``, ``eval-<name>/``, ...)."""
         return evaluation_dir / "metrics.json"
 
-    def remove_if_unused(self) -> None:
-        """Remove the folder if it holds nothing but Hydra's ``.hydra/`` and the writer lock
-        (a refused or interrupted start)."""
-        remove_if_unused(self.root, {".hydra", self.lock_file.name})
-
     def has_checkpoint(self) -> bool:
         return self.last.is_file()
 
@@ -146,13 +141,6 @@ class RunFolder:
     def final_checkpoint(self, stop_when_solved: bool) -> str:
         """The policy the run's training ended on (see :func:`final_checkpoint`)."""
         return final_checkpoint(stop_when_solved, self.checkpoint(SOLVED).is_file())
-
-
-def remove_if_unused(folder: Path, hydra_files: set[str]) -> None:
-    """Remove a Hydra output folder of a refused start: one holding nothing but the files
-    Hydra wrote before the start was refused (``hydra_files``, names in the folder)."""
-    if folder.is_dir() and {p.name for p in folder.iterdir()} <= hydra_files:
-        shutil.rmtree(folder, ignore_errors=True)
 
 
 def final_checkpoint(stop_when_solved: bool, solved: bool) -> str:

@@ -341,8 +341,10 @@ def _omegaconf_refusal(error: OmegaConfBaseException) -> str:
     return f"{key}={getattr(error, 'value', None)!r} is not allowed: {reason}"
 
 
-def validate(cfg: TrainConfig) -> None:
-    """Check every range of a train config; raise :class:`ConfigError` on the first."""
+def validate(cfg: TrainConfig, training: bool = True) -> None:
+    """Check every range of a train config; raise :class:`ConfigError` on the first. With
+    ``training`` false (a run's stored config read to evaluate it), what only training needs of
+    the machine, a C++ compiler for ``agent.compile``, is not asked for."""
     require_finite(cfg)
     flows = flow_schemas()
     require(cfg.flow.name in flows, "flow", cfg.flow.name, f"one of {sorted(flows)}")
@@ -377,7 +379,7 @@ def validate(cfg: TrainConfig) -> None:
     cfg.solved.check(cfg.env.dt)
     require(0 <= cfg.seed <= MAX_SEED, "seed", cfg.seed, "0 <= seed <= 2**63 - 1")
     check_device(cfg.device, "device")  # as the solver's (flow.device)
-    if cfg.device == "cpu" and cfg.agent.compile:
+    if training and cfg.device == "cpu" and cfg.agent.compile:
         require(
             machine.cpp_compiler_found(),
             "agent.compile",

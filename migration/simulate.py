@@ -37,7 +37,7 @@ from migration.flows.lbm import (
 )
 from migration.flows.lbm.guards import check_resolution
 from migration.flows.lbm.observables import snapshot_figure
-from migration.run_folder import remove_if_unused
+from migration.hydra_start import undo_start
 
 AVERAGED = (
     "nusselt_hot",
@@ -156,7 +156,7 @@ def main(config: DictConfig) -> None:
         validate(cfg)  # before any work: a refused run leaves no folder
         check_resolution(cfg)
     except ConfigError as error:
-        remove_if_unused(out_dir, {".hydra", f"{HydraConfig.get().job.name}.log"})
+        undo_start(out_dir)  # refused before any work: what this start made, and only that
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
     try:

@@ -54,7 +54,7 @@ from migration.atomic import write_text_atomic
 from migration.checks import DamagedFileError, one_line
 from migration.logs import read_episodes, read_evaluations
 from migration.persistence import stored_config
-from migration.run_folder import CHECKPOINTS, RunFolder
+from migration.run_folder import BEST, CHECKPOINTS, RunFolder
 
 METRIC_COLUMNS = (
     "success_rate",
@@ -189,7 +189,7 @@ def read_metrics(path: Path) -> dict[str, Any]:
     return metrics
 
 
-BEST_DEFAULT = "best.pt"  # the checkpoint of a metrics file that names none
+BEST_DEFAULT = BEST  # the checkpoint of a metrics file that names none
 
 
 def read_failed(path: Path) -> str:

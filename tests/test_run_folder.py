@@ -19,7 +19,7 @@ from migration.logs import (
     read_evaluations,
 )
 from migration.persistence import discard_beyond_checkpoint
-from migration.run_folder import RunFolder, remove_if_unused
+from migration.run_folder import RunFolder
 from tests.conftest import ROOT, run_in_process
 
 # A tiny double-gyre run (8 agents, 1536 frames, 8x8 networks) written by the code before the
@@ -196,17 +196,6 @@ def test_tensorboard_events_within_the_checkpoint_are_left_as_they_are(tmp_path)
     before = events.read_bytes(), events.stat().st_mtime_ns
     cut_tensorboard_events(events, up_to_step=4)
     assert (events.read_bytes(), events.stat().st_mtime_ns) == before
-
-
-def test_remove_if_unused_keeps_a_folder_with_work_in_it(tmp_path):
-    refused, used = tmp_path / "refused", tmp_path / "used"
-    for folder in (refused, used):
-        (folder / ".hydra").mkdir(parents=True)
-        (folder / "simulate.log").write_text("")
-    (used / "observables.json").write_text("{}")
-    for folder in (refused, used):
-        remove_if_unused(folder, {".hydra", "simulate.log"})
-    assert not refused.exists() and used.is_dir()
 
 
 @pytest.mark.parametrize(
