@@ -99,6 +99,8 @@ class RunFolder:
         folder holding a symbolic link is refused first (:func:`migration.checks.refuse_links`):
         no write, the lock file's included, follows a link out of the folder."""
         refuse_links(self.root)
+        if self.root.is_dir() and not os.access(self.root, os.W_OK | os.X_OK):
+            raise PermissionError(f"{self.root} is not writable by this user: nothing written")
         self.root.mkdir(parents=True, exist_ok=True)
         lock = FileLock(self.lock_file, timeout=0, is_singleton=True)
         try:

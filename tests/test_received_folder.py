@@ -352,3 +352,24 @@ def test_a_folder_of_an_earlier_version_with_its_own_threads_interpolation_still
     set_config(received, "train.threads", "${oc.decode:${oc.env:MIGRATION_THREADS,2}}")
     result = run_in_process("migration.evaluate", str(received), "eval.figures=false")
     assert result.returncode == 0, result.stderr[-2000:]
+
+
+def test_a_folder_this_user_cannot_write_is_refused_in_one_line(received, monkeypatch):
+    """(As root, permissions refuse nothing: the check is made to fail here instead.)"""
+    real_access = os.access
+    monkeypatch.setattr(
+        os,
+        "access",
+        lambda path, mode: False if Path(path) == received else real_access(path, mode),
+    )
+    result = run_in_process("migration.evaluate", str(received))
+    assert result.returncode == 1
+    assert result.stderr == f"error: {received} is not writable by this user: nothing written\n"
+
+
+def test_an_output_path_that_cannot_be_written_is_one_line(received):
+    shutil.rmtree(received / "eval")
+    (received / "eval").write_text("a file where a folder goes")
+    result = run_in_process("migration.evaluate", str(received))
+    assert result.returncode == 1 and result.stderr.count("\n") == 1
+    assert result.stderr.startswith("error: [Errno") and "eval" in result.stderr
