@@ -19,7 +19,7 @@ from typing import Any
 
 import torch
 import yaml
-from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
@@ -179,8 +179,9 @@ def stored_config(run: RunFolder) -> schema.TrainConfig:
     the field) where it holds an interpolation (``${...}`` is never resolved: it could read the
     environment), where it is not a mapping of the schema's fields and types, where a value is
     out of range (:func:`migration.schema.validate`, as for a fresh run), and where a field
-    differs from the checkpoint's (all but :data:`UNCOMPARED`). ``train.threads`` as
-    conf/train.yaml writes it (:data:`THREADS_DEFAULT`) is taken from the checkpoint, else 2.
+    differs from the checkpoint's (all but :data:`UNCOMPARED`). ``train.total_frames`` and
+    ``train.threads`` are the checkpoint's (the last start's, a resume may have changed them);
+    ``train.threads`` as conf/train.yaml writes it (:data:`THREADS_DEFAULT`) is 2 without one.
     """
     if not run.config_yaml.is_file():
         raise FileNotFoundError(f"{run.root} is not a training run folder: no {run.config_yaml}")
@@ -189,11 +190,14 @@ def stored_config(run: RunFolder) -> schema.TrainConfig:
     train = OmegaConf.to_container(raw, resolve=False).get("train")
     if isinstance(train, dict) and train.get("threads") == THREADS_DEFAULT:
         raw.train.threads = (saved or {}).get("train", {}).get("threads", 2)
-    refuse_interpolations(raw, str(run.config_yaml))
+    refuse_interpolations(OmegaConf.to_container(raw, resolve=False), str(run.config_yaml))
     config = typed_stored_config(raw, str(run.config_yaml))
     schema.validate(config, training=False)  # a resume validates it again, as a training
     if isinstance(saved, dict):
         compare_with_checkpoint(config, saved, run)
+        for key in ("total_frames", "threads"):  # the last start's, which the checkpoint has
+            if key in saved.get("train", {}):
+                setattr(config.train, key, saved["train"][key])
     return config
 
 
@@ -208,17 +212,15 @@ def read_stored_yaml(path: Path) -> DictConfig:
     return raw
 
 
-def refuse_interpolations(node: Any, where: str, prefix: str = "") -> None:
-    """Refuse any ``${...}`` value in a received config, naming its field."""
-    items = node.items_ex(resolve=False) if isinstance(node, DictConfig) else enumerate(node)
-    for key, _ in items:
+def refuse_interpolations(tree: Any, where: str, prefix: str = "") -> None:
+    """Refuse any ``${...}`` value in a received config (its unresolved container), naming its
+    field."""
+    for key, value in tree.items() if isinstance(tree, dict) else enumerate(tree):
         name = f"{prefix}{key}"
-        if OmegaConf.is_interpolation(node, key):
-            value = OmegaConf.to_container(node, resolve=False)[key]
+        if isinstance(value, dict | list):
+            refuse_interpolations(value, where, f"{name}.")
+        elif isinstance(value, str) and "${" in value:
             require(False, name, value, f"a value, not an interpolation (in {where})")
-        child = node._get_node(key)
-        if isinstance(child, DictConfig | ListConfig):
-            refuse_interpolations(child, where, f"{name}.")
 
 
 def typed_stored_config(raw: DictConfig, where: str) -> schema.TrainConfig:
@@ -258,8 +260,7 @@ def flat(tree: dict, prefix: str = "") -> dict[str, Any]:
 
 def resumed_config(config: schema.TrainConfig, overridden: list[str]) -> schema.TrainConfig:
     """The stored config of the run named by ``config.resume`` (:func:`stored_config`), with the
-    overrides a resume accepts (``overridden``: the keys given on the command line); the
-    others of :data:`UNCOMPARED` as the checkpoint has them (the last start's)."""
+    overrides a resume accepts (``overridden``: the keys given on the command line)."""
     run = RunFolder(config.resume)
     require(run.root.is_dir(), "resume", str(run.root), "an existing training run folder")
     require(
@@ -273,12 +274,9 @@ def resumed_config(config: schema.TrainConfig, overridden: list[str]) -> schema.
             f"a resumed run keeps its config; only {RESUME_OVERRIDES}",
         )
     stored = stored_config(run)
-    saved = load_checkpoint(run.last).get("config") or {}
     stored.resume = config.resume
     stored.debug = config.debug
     for key in ("total_frames", "threads"):
         if f"train.{key}" in overridden:
             setattr(stored.train, key, getattr(config.train, key))
-        elif key in saved.get("train", {}):
-            setattr(stored.train, key, saved["train"][key])
     return stored
