@@ -10,7 +10,8 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
-MAX_SEED = 2**63 - 1  # torch.manual_seed takes a 64-bit integer
+from migration.checks import MAX_SEED
+
 MAX_THREADS = 1024  # torch intra-op threads, as train.threads allows
 
 

@@ -9,6 +9,8 @@ from dataclasses import fields, is_dataclass
 from pathlib import Path, PurePosixPath
 from typing import Any
 
+MAX_SEED = 2**63 - 1  # torch.manual_seed and torch.Generator.manual_seed take a 64-bit integer
+
 
 class ConfigError(ValueError):
     """A configuration value outside its allowed range; the one-line message names the field."""
@@ -35,15 +37,18 @@ def path_within(folder: Path, name: str, what: str) -> Path:
     return path
 
 
+def folder_entries(folder: Path) -> list[Path]:
+    """Every file and folder inside ``folder``, relative to it; links are listed, not followed."""
+    return [
+        Path(root, name).relative_to(folder)
+        for root, dirs, files in os.walk(folder, followlinks=False)
+        for name in dirs + files
+    ]
+
+
 def symbolic_links(folder: Path) -> list[str]:
     """The symbolic links anywhere inside ``folder`` (itself excluded), relative to it."""
-    found = []
-    for root, dirs, files in os.walk(folder, followlinks=False):
-        for name in dirs + files:
-            path = Path(root, name)
-            if path.is_symlink():
-                found.append(path.relative_to(folder).as_posix())
-    return sorted(found)
+    return sorted(r.as_posix() for r in folder_entries(folder) if (folder / r).is_symlink())
 
 
 def refuse_links(folder: Path) -> None:

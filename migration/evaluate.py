@@ -75,7 +75,7 @@ def parse_overrides(overrides: Sequence[str]) -> dict[str, Any]:
 
 def overridden_config(cfg: schema.TrainConfig, changes: dict[str, Any]) -> schema.TrainConfig:
     """``cfg`` with ``changes`` (from :func:`parse_overrides`), type-checked against the schema
-    and range-checked (:func:`migration.schema.validate`)."""
+    and range-checked (:func:`migration.schema.validate`, as a config to evaluate)."""
     node = OmegaConf.structured(cfg)
     for key, value in changes.items():
         try:
@@ -86,7 +86,7 @@ def overridden_config(cfg: schema.TrainConfig, changes: dict[str, Any]) -> schem
                 reason = f"not a field of the run's {key.split('.')[0]} config"
             raise ConfigError(f"{key}={value!r} is not allowed: {reason}") from None
     config = OmegaConf.to_object(node)
-    schema.validate(config)
+    schema.validate(config, training=False)
     return config
 
 
@@ -132,16 +132,10 @@ def evaluate_run(
         if changes:
             out = out.with_name(folder_name(out.name, overrides))
         flow = build.make_flow(cfg.flow)
-        if cfg.eval.pairs > 0:
-            env = build.make_pairs_eval_env(cfg, flow)
-            evaluation = evaluate_pairs(
-                env, build.load_policy(cfg, env, run.checkpoint(checkpoint))
-            )
-        else:
-            env = build.make_eval_env(cfg, flow)
-            evaluation = evaluate_actor(
-                env, build.load_policy(cfg, env, run.checkpoint(checkpoint))
-            )
+        over_pairs = cfg.eval.pairs > 0
+        env = (build.make_pairs_eval_env if over_pairs else build.make_eval_env)(cfg, flow)
+        actor = build.load_policy(cfg, env, run.checkpoint(checkpoint))
+        evaluation = (evaluate_pairs if over_pairs else evaluate_actor)(env, actor)
         extra = {"evaluated_in": changes, "trained_flow": asdict(trained.flow)} if changes else {}
         return write_evaluation(run, cfg, evaluation, out, checkpoint, extra)
 

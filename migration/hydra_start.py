@@ -2,7 +2,8 @@
 
 Hydra makes the output folder and writes its ``config.yaml``, ``hydra.yaml`` and
 ``overrides.yaml`` before the app can check anything. :class:`StartGuard` (a Hydra callback:
-``hydra.callbacks`` in ``conf/train.yaml`` and ``conf/simulate.yaml``) runs first:
+``hydra.callbacks`` in ``conf/train.yaml``, ``conf/simulate.yaml`` and ``conf/record.yaml``)
+runs first:
 
 - it refuses, in one line and with exit status 2, an output folder that is a file, a resumed
   folder that does not exist, and a folder holding a symbolic link (a received folder's links
@@ -14,7 +15,6 @@ Hydra makes the output folder and writes its ``config.yaml``, ``hydra.yaml`` and
 
 from __future__ import annotations
 
-import os
 import shutil
 import sys
 from dataclasses import dataclass, field
@@ -24,7 +24,7 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from migration.checks import DamagedFileError, refuse_links
+from migration.checks import DamagedFileError, folder_entries, refuse_links
 
 # Files of at most this size under the folder's Hydra subfolders are kept to be put back.
 KEPT_FILE_BYTES = 1 << 20
@@ -50,18 +50,16 @@ def remember(folder: Path, hydra_subdirs: tuple[str, ...]) -> None:
     """Record what ``folder`` holds now and the small files under ``hydra_subdirs``."""
     folder = folder.resolve()
     before = FolderBefore(existed=folder.is_dir())
-    if before.existed:
-        for root, dirs, files in os.walk(folder, followlinks=False):
-            for name in dirs + files:
-                relative = Path(root, name).relative_to(folder)
-                before.entries.add(relative.as_posix())
-                path = folder / relative
-                if (
-                    name in files
-                    and relative.parts[0] in hydra_subdirs
-                    and path.stat().st_size <= KEPT_FILE_BYTES
-                ):
-                    before.texts[relative.as_posix()] = path.read_bytes()
+    for relative in folder_entries(folder):
+        before.entries.add(relative.as_posix())
+        path = folder / relative
+        if (
+            relative.parts[0] in hydra_subdirs
+            and path.is_file()
+            and not path.is_symlink()
+            and path.stat().st_size <= KEPT_FILE_BYTES
+        ):
+            before.texts[relative.as_posix()] = path.read_bytes()
     _BEFORE[folder] = before
 
 
@@ -77,12 +75,7 @@ def undo_start(folder: Path) -> None:
         path = folder / name
         if path.is_file() and not path.is_symlink() and path.read_bytes() != data:
             path.write_bytes(data)
-    created = []
-    for root, dirs, files in os.walk(folder, followlinks=False):
-        for name in dirs + files:
-            relative = Path(root, name).relative_to(folder).as_posix()
-            if relative not in before.entries:
-                created.append(folder / relative)
+    created = [folder / r for r in folder_entries(folder) if r.as_posix() not in before.entries]
     for path in sorted(created, key=lambda p: len(p.parts), reverse=True):
         if path.is_dir() and not path.is_symlink():
             shutil.rmtree(path, ignore_errors=True)

@@ -186,12 +186,12 @@ def stored_config(run: RunFolder) -> schema.TrainConfig:
     if not run.config_yaml.is_file():
         raise FileNotFoundError(f"{run.root} is not a training run folder: no {run.config_yaml}")
     saved = load_checkpoint(run.last).get("config") if run.has_checkpoint() else None
-    raw = read_stored_yaml(run.config_yaml)
-    train = OmegaConf.to_container(raw, resolve=False).get("train")
+    tree = OmegaConf.to_container(read_stored_yaml(run.config_yaml), resolve=False)
+    train = tree.get("train")
     if isinstance(train, dict) and train.get("threads") == THREADS_DEFAULT:
-        raw.train.threads = (saved or {}).get("train", {}).get("threads", 2)
-    refuse_interpolations(OmegaConf.to_container(raw, resolve=False), str(run.config_yaml))
-    config = typed_stored_config(raw, str(run.config_yaml))
+        train["threads"] = (saved or {}).get("train", {}).get("threads", 2)
+    refuse_interpolations(tree, str(run.config_yaml))
+    config = typed_stored_config(OmegaConf.create(tree), str(run.config_yaml))
     schema.validate(config, training=False)  # a resume validates it again, as a training
     if isinstance(saved, dict):
         compare_with_checkpoint(config, saved, run)

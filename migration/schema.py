@@ -21,7 +21,7 @@ from omegaconf.errors import ConfigKeyError, OmegaConfBaseException
 from migration import machine
 from migration.agents.sac import SACConfig
 from migration.cases import cases, register_flows
-from migration.checks import ConfigError, require, require_finite
+from migration.checks import MAX_SEED, ConfigError, require, require_finite
 from migration.envs import TaskParams
 from migration.flows.lbm.rb_schema import check_device
 from migration.sizes import (
@@ -265,7 +265,6 @@ class TrainConfig:
 
 # Agent presets by name (conf/agent/<name>.yaml); each stores its own name in the run's config.
 AGENTS: dict[str, type] = {"sac": SACConfig, "sac_paper": SACConfig}
-MAX_SEED = 2**63 - 1  # torch.manual_seed takes a 64-bit integer
 
 
 def flow_schemas() -> dict[str, type]:

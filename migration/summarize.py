@@ -181,15 +181,12 @@ def read_metrics(path: Path) -> dict[str, Any]:
     if not 0 <= metrics["success_rate"] <= 1:
         rate = metrics["success_rate"]
         raise DamagedFileError(f"{path} is damaged: success_rate={rate!r} is not a share")
-    checkpoint = metrics.get("checkpoint", BEST_DEFAULT)
+    checkpoint = metrics.get("checkpoint", BEST)
     if checkpoint not in CHECKPOINTS:
         raise DamagedFileError(
             f"{path} is damaged: checkpoint={checkpoint!r} is not one of {list(CHECKPOINTS)}"
         )
     return metrics
-
-
-BEST_DEFAULT = BEST  # the checkpoint of a metrics file that names none
 
 
 def read_failed(path: Path) -> str:
@@ -454,7 +451,7 @@ def trajectory_panels(jobs: list[Job], rows: list[dict[str, Any]], keys: list[st
         try:  # a received job's config and checkpoint: refused, never used, where damaged
             cfg = stored_config(run)
             env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
-            checkpoint = run.checkpoint(job.metrics.get("checkpoint", BEST_DEFAULT))
+            checkpoint = run.checkpoint(job.metrics.get("checkpoint", BEST))
             evaluation = evaluate_actor(env, build.load_policy(cfg, env, checkpoint))
         except (ValueError, RuntimeError, OSError) as error:
             warn(job, "no trajectory panel", error)

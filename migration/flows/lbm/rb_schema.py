@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import torch
 
-from migration.checks import ConfigError, require, require_finite
+from migration.checks import MAX_SEED, ConfigError, require, require_finite
 
 __all__ = ["ConfigError", "RayleighBenardConfig", "validate"]
 
@@ -17,7 +17,6 @@ MIN_RESOLUTION = 8  # nodes across H: below this the walls' boundary layers cann
 MAX_MACH = 0.3  # free-fall velocity over c_s: beyond, compressibility errors grow as Ma^2
 MIN_BOUNDARY_LAYER_NODES = 3.0  # nodes across the thermal boundary layer delta = H / (2 Nu)
 MAX_SAMPLES = 1_000_000  # samples of the observables kept in memory over a run
-MAX_SEED = 2**63 - 1  # torch.Generator.manual_seed takes a 64-bit integer
 # Planes of a lattice node held at once: 9 + 5 populations, twice (the step writes a second
 # set), and as many again while the initial state is built.
 PLANES_HELD = 3 * (9 + 5)
