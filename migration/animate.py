@@ -28,6 +28,7 @@ from migration.metrics import Evaluation  # noqa: E402
 from migration.persistence import stored_config  # noqa: E402
 from migration.rollouts import evaluate_actor  # noqa: E402
 from migration.run_folder import CHECKPOINTS, RunFolder, RunFolderBusy  # noqa: E402
+from migration.splits import TEST  # noqa: E402
 
 DPI = 80  # 960 x 340 pixels a frame
 
@@ -124,10 +125,10 @@ def animate_run(
     cfg = stored_config(run)
     final = run.final_checkpoint(cfg.train.stop_when_solved)
     checkpoint = checkpoint or final
-    count = cfg.eval.episodes
+    env = build.make_test_envs(cfg)[TEST]
+    count = env.num_agents
     if episode is not None and not 0 <= episode < count:
-        raise ValueError(f"--episode={episode} is not allowed: 0..{count - 1} (eval.episodes)")
-    env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
+        raise ValueError(f"--episode={episode} is not allowed: 0..{count - 1} (the test set)")
     evaluation = evaluate_actor(env, build.load_policy(cfg, env, run.checkpoint(checkpoint)))
     episode = evaluation.best if episode is None else episode
     fig, anim = make_animation(

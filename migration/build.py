@@ -13,7 +13,7 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.data.postprocs import MultiStep
 
-from migration import schema
+from migration import schema, splits
 from migration.agents.replay import PrioritizedSampler
 from migration.agents.sac import SACConfig, make_actor, make_qvalue
 from migration.checkpoint import load_checkpoint, load_state
@@ -43,89 +43,57 @@ def make_env(cfg: schema.TrainConfig, flow: Flow) -> MigrationEnv:
     )
 
 
-def make_eval_env(cfg: schema.TrainConfig, flow: Flow, copies: int = 1) -> MigrationEnv:
-    """One agent per evaluation episode, all released at the task's start, each at its own
-    release time of the flow (:func:`evaluation_release_times`); a task with random origins
-    and destinations (``env.start_box``, ``env.goal_box``) releases each at its own pair of
-    :func:`evaluation_pairs` with the seed ``eval.pairs_seed + 1``. With ``copies`` > 1 the
-    E episodes are repeated that many times, agent ``c*E + e`` as agent ``e`` (one evaluation
-    per policy snapshot: :func:`migration.rollouts.evaluate_snapshots`)."""
-    count = cfg.eval.episodes
-    has_boxes = cfg.env.start_box is not None or cfg.env.goal_box is not None
-    pairs = evaluation_pairs(cfg, flow, count, cfg.eval.pairs_seed + 1) if has_boxes else None
-    return _evaluation_env(cfg, flow, count, pairs, copies)
+def make_validation_env(cfg: schema.TrainConfig, flow: Flow, copies: int = 1) -> MigrationEnv:
+    """The validation set's episodes (:func:`migration.splits.validation_set`), one agent
+    each: the periodic evaluations of training. With ``copies`` > 1 the E episodes are repeated
+    that many times, agent ``c*E + e`` as agent ``e`` (one evaluation per policy snapshot:
+    :func:`migration.rollouts.evaluate_snapshots`)."""
+    return make_set_env(cfg, flow, splits.validation_set(cfg, flow_domain(flow)), copies)
 
 
-def make_pairs_eval_env(cfg: schema.TrainConfig, flow: Flow) -> MigrationEnv:
-    """One agent per held-out origin-destination pair (``eval.pairs`` of them, drawn by
-    :func:`evaluation_pairs` with the seed ``eval.pairs_seed``)."""
-    count = cfg.eval.pairs
-    pairs = evaluation_pairs(cfg, flow, count, cfg.eval.pairs_seed)
-    return _evaluation_env(cfg, flow, count, pairs)
+def make_test_envs(cfg: schema.TrainConfig) -> dict[str, MigrationEnv]:
+    """The test set's episodes, by set name (:func:`migration.splits.test_sets`), in the test
+    flow (:func:`migration.splits.test_flow_config`: for a recorded flow another recording,
+    found or produced here); read by the final evaluation only."""
+    flow = make_flow(splits.test_flow_config(cfg))
+    sets = splits.test_sets(cfg, flow_domain(flow), flow.period)
+    return {episodes.name: make_set_env(cfg, flow, episodes) for episodes in sets}
 
 
-def _evaluation_env(
-    cfg: schema.TrainConfig,
-    flow: Flow,
-    count: int,
-    pairs: tuple[torch.Tensor, torch.Tensor] | None,
-    copies: int = 1,
+def make_start_env(cfg: schema.TrainConfig, flow: Flow) -> MigrationEnv:
+    """One agent released at ``env.start`` heading for ``env.goal`` at flow time 0."""
+    return make_set_env(cfg, flow, splits.EpisodeSet("start", torch.zeros(1)))
+
+
+def make_set_env(
+    cfg: schema.TrainConfig, flow: Flow, episodes: splits.EpisodeSet, copies: int = 1
 ) -> MigrationEnv:
+    """One agent per episode of ``episodes`` (repeated ``copies`` times), with no exploring
+    starts: each released at its own start, goal and flow time."""
     task = task_params(cfg.env, random_start_fraction=0.0, release_time_span=0.0)
-    if pairs is not None:  # starts and goals [count, 2] each
-        pairs = (pairs[0].repeat(copies, 1), pairs[1].repeat(copies, 1))
+    count = len(episodes)
+    pairs = None
+    if episodes.starts is not None or episodes.goals is not None:
+        starts = episodes.starts if episodes.starts is not None else torch.tensor(task.start)
+        goals = episodes.goals if episodes.goals is not None else torch.tensor(task.goal)
+        pairs = (  # starts and goals [count * copies, 2]
+            starts.expand(count, 2).repeat(copies, 1),
+            goals.expand(count, 2).repeat(copies, 1),
+        )
     return MigrationEnv(
         flow,
         task,
         num_agents=count * copies,
         device=cfg.device,
         seed=cfg.seed,
-        release_offsets=evaluation_release_times(cfg, flow, count).repeat(copies),
+        release_offsets=episodes.release_times.repeat(copies),
         release_pairs=pairs,
     )
 
 
-def pair_boxes(cfg: schema.TrainConfig, flow: Flow) -> tuple[list[float], list[float]]:
-    """The boxes ``[x0, y0, x1, y1]`` of origins and destinations: ``env.start_box`` and
-    ``env.goal_box``, else the right and the left half of the domain (the paper's)."""
-    length, height = flow.length, flow.height
-    start_box = cfg.env.start_box or [length / 2, 0.0, length, height]
-    goal_box = cfg.env.goal_box or [0.0, 0.0, length / 2, height]
-    return list(start_box), list(goal_box)
-
-
-def evaluation_pairs(
-    cfg: schema.TrainConfig, flow: Flow, count: int, seed: int
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """``count`` fixed origin-destination pairs, starts and goals ``[count, 2]``, uniform in
-    :func:`pair_boxes`, from a generator of their own seeded with ``seed``: the same pairs for
-    every run and training seed, and apart from the draws of training."""
-    generator = torch.Generator().manual_seed(seed)
-    points = []
-    for box in pair_boxes(cfg, flow):
-        low, high = torch.tensor(box[:2]), torch.tensor(box[2:])  # [2], [2]
-        points.append(low + torch.rand(count, 2, generator=generator) * (high - low))
-    return points[0], points[1]
-
-
-def evaluation_release_times(
-    cfg: schema.TrainConfig, flow: Flow, count: int | None = None
-) -> torch.Tensor:
-    """Flow-time offsets ``[K]`` of the K = ``count`` (default ``eval.episodes``) evaluation
-    releases.
-
-    In a flow of finite duration (a recording) they are spread evenly over the part that
-    training does not release into, ``[env.release_time_span, duration - t_max]``, where the
-    recording is long enough for that, else over all of ``[0, duration - t_max]``; in other flows
-    every release is at flow time 0.
-    """
-    count = cfg.eval.episodes if count is None else count
-    duration = getattr(flow, "duration", None)
-    if duration is None:
-        return torch.zeros(count)
-    latest = duration - cfg.env.t_max
-    earliest = cfg.env.release_time_span if latest > cfg.env.release_time_span else 0.0
-    return torch.linspace(earliest, max(latest, 0.0), count)
+def flow_domain(flow: Flow) -> tuple[float, float]:
+    """The flow's domain ``(length, height)``."""
+    return (flow.length, flow.height)
 
 
 def make_networks(cfg: SACConfig, env: MigrationEnv, device: str) -> tuple[Any, Any]:

@@ -35,12 +35,15 @@ from omegaconf.errors import OmegaConfBaseException
 from migration import build, schema
 from migration.atomic import write_json_atomic, write_text_atomic
 from migration.cases import cases
+from migration.checkpoint import load_checkpoint
 from migration.checks import ConfigError, require
-from migration.logs import read_episodes
-from migration.metrics import Evaluation, energy_ratio, pairs_csv
+from migration.envs import MigrationEnv
+from migration.logs import PHASES, read_episodes, read_evaluations
+from migration.metrics import Evaluation, energy_ratio, evaluation_of, is_solved, pairs_csv
 from migration.persistence import stored_config
 from migration.rollouts import evaluate_actor, evaluate_pairs
-from migration.run_folder import CHECKPOINTS, RunFolder, RunFolderBusy
+from migration.run_folder import CHECKPOINTS, SOLVED, RunFolder, RunFolderBusy
+from migration.splits import TEST, TEST_PHASES, independent_releases, is_recorded
 
 # ------------------------------------------------------------------- evaluation in another flow
 EVALUATION_OVERRIDES = ("flow.", "eval.")  # what an evaluation may change of a run's config
@@ -112,14 +115,19 @@ def folder_name(base: str, overrides: Sequence[str]) -> str:
 def evaluate_run(
     run_dir: str | Path, checkpoint: str | None = None, overrides: Sequence[str] = ()
 ) -> dict[str, Any]:
-    """Evaluate a training run's checkpoint (default: the policy training ended on); write
-    ``metrics.json`` and the figures into its evaluation folder, holding the folder's writer
-    lock (:meth:`RunFolder.writer_lock`).
+    """Evaluate a training run's checkpoint (default: the policy training ended on) on the test
+    set (:mod:`migration.splits`); write ``metrics.json`` and the figures into its evaluation
+    folder, holding the folder's writer lock (:meth:`RunFolder.writer_lock`).
+
+    The metrics hold the test set's at the top level, the validation metrics that chose the
+    policy under ``validation``, how it was chosen under ``selection``
+    (:func:`selection_metrics`) and, where the test set starts at ``env.start``, its episode from
+    there under ``paper_start`` and the releases over one period under ``test_phases``.
 
     ``overrides`` (``flow.*``, ``eval.*`` as ``key=value``, checked before any work) evaluate it
     in another flow or way, into ``eval-<overrides>/`` (``eval-flow.A=0.12/``), recorded in the
-    metrics as ``evaluated_in`` beside the ``trained_flow``. With ``eval.pairs`` > 0 the
-    evaluation is over that many held-out origin-destination pairs (:func:`evaluate_pairs`).
+    metrics as ``evaluated_in`` beside the ``trained_flow``. With ``eval.pairs`` > 0 the test
+    set is that many held-out origin-destination pairs (:func:`evaluate_pairs`).
     """
     run = RunFolder(run_dir)
     trained = stored_config(run)
@@ -131,13 +139,72 @@ def evaluate_run(
         out = run.eval_dir(checkpoint, final)
         if changes:
             out = out.with_name(folder_name(out.name, overrides))
-        flow = build.make_flow(cfg.flow)
+        envs = build.make_test_envs(cfg)
+        path = run.checkpoint(checkpoint)
+        actor = build.load_policy(cfg, envs[TEST], path)
         over_pairs = cfg.eval.pairs > 0
-        env = (build.make_pairs_eval_env if over_pairs else build.make_eval_env)(cfg, flow)
-        actor = build.load_policy(cfg, env, run.checkpoint(checkpoint))
-        evaluation = (evaluate_pairs if over_pairs else evaluate_actor)(env, actor)
-        extra = {"evaluated_in": changes, "trained_flow": asdict(trained.flow)} if changes else {}
+        evaluation = (evaluate_pairs if over_pairs else evaluate_actor)(envs[TEST], actor)
+        extra = test_set_metrics(cfg, evaluation, envs, actor)
+        chosen = load_checkpoint(path).get("metrics")  # the validation that chose it, if any
+        if chosen is not None:
+            extra["validation"] = {k: v for k, v in chosen.items() if k not in CLOCK_KEYS}
+            extra["selection"] = selection_metrics(run, chosen, checkpoint)
+        if changes:
+            extra.update(evaluated_in=changes, trained_flow=asdict(trained.flow))
         return write_evaluation(run, cfg, evaluation, out, checkpoint, extra)
+
+
+# The wall-clock entries of an evaluation during training, not metrics of the policy.
+CLOCK_KEYS = frozenset({"wall_time", "unix_time", *(f"{phase}_s" for phase in PHASES)})
+NEIGHBOURS = 20  # snapshots nearest in update order to the chosen one, 10 before and 10 after
+
+
+def test_set_metrics(
+    cfg, evaluation: Evaluation, envs: dict[str, MigrationEnv], actor
+) -> dict[str, Any]:
+    """What the test set is, whether it meets the bar, and where it starts at ``env.start`` its
+    episode from there (``paper_start``, episode 0) and the releases over one period
+    (``test_phases``), each with whether it meets the bar (reported, not judged on)."""
+    metrics = evaluation.metrics
+    test = envs[TEST]
+    extra: dict[str, Any] = {
+        "set": TEST,
+        "meets_bar": is_solved(metrics, cfg.solved),
+    }
+    if cfg.eval.test_flow_seed is not None:
+        extra["test_flow_seed"] = cfg.eval.test_flow_seed
+    if cfg.eval.pairs > 0:
+        return extra
+    if is_recorded(cfg):  # releases reading disjoint flow time: the independent episodes
+        offsets = test.release_offsets[:, 0]
+        extra["independent_releases"] = independent_releases(offsets, cfg.env.t_max)
+    else:
+        paper_start = evaluation_of(test, evaluation.smart[:1]).metrics
+        extra["paper_start"] = {**paper_start, "meets_bar": is_solved(paper_start, cfg.solved)}
+    if TEST_PHASES in envs:
+        phases = evaluate_actor(envs[TEST_PHASES], actor).metrics
+        extra[TEST_PHASES] = {**phases, "meets_bar": is_solved(phases, cfg.solved)}
+    return extra
+
+
+def selection_metrics(run: RunFolder, chosen: dict[str, Any], checkpoint: str) -> dict[str, Any]:
+    """How the policy of ``checkpoint`` (its validation metrics ``chosen``) was chosen, from
+    ``evaluations.csv``: ``policies_screened``, the policies its choice looked at (``solved.pt``:
+    those up to the first to meet the bar; ``best.pt``: all evaluated); and of the
+    :data:`NEIGHBOURS` snapshots nearest it in update order, how many were evaluated and how many
+    of those met the bar too (a lone spike has none)."""
+    rows = sorted(read_evaluations(run.evaluations_csv), key=lambda row: row["updates"])
+    at = [i for i, row in enumerate(rows) if row["updates"] == chosen.get("updates")]
+    if not at:
+        return {"policies_screened": len(rows)}
+    i = at[0]
+    half = NEIGHBOURS // 2
+    neighbours = rows[max(i - half, 0) : i] + rows[i + 1 : i + 1 + half]
+    return {
+        "policies_screened": i + 1 if checkpoint == SOLVED else len(rows),
+        "neighbours_evaluated": len(neighbours),
+        "neighbours_meeting_bar": sum(bool(row["solved"]) for row in neighbours),
+    }
 
 
 def write_evaluation(

@@ -113,6 +113,9 @@ EVALUATION_COLUMNS = (
     "arrival_time",
     "energy_ratio",
     "angle_correlation",
+    "arrival_time_median",
+    "energy_ratio_median",
+    "angle_correlation_median",
     "solved",
     *(f"{phase}_s" for phase in PHASES),
 )

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 import statistics
 from dataclasses import dataclass
 from typing import Any
@@ -105,23 +106,23 @@ def evaluation_of(env: MigrationEnv, smart: list[Trajectory]) -> Evaluation:
     ratios = [
         s / n for s, n in zip(final(smart, "E_propel"), final(naive, "E_propel"), strict=True)
     ]
+    correlations = [  # angles from each episode's start-to-goal direction [2]
+        angle_correlation(ep["propel_velocity"], ep["fluid_velocity"], heading(ep)) for ep in smart
+    ]
     metrics = {
         "episodes": len(smart),
         "success_rate": len(arrived) / len(smart),
         "arrival_time": _mean(final(smart, "time")),
+        "arrival_time_median": _median(final(smart, "time")),
         "E_propel_smart": _mean(final(smart, "E_propel")),
         "E_propel_naive": _mean(final(naive, "E_propel")),
         "energy_ratio": _mean(ratios),
-        "energy_ratio_median": statistics.median(ratios) if ratios else None,
+        "energy_ratio_median": _median(ratios),
         "energy_ratio_quartiles": _quartiles(ratios),
         "E_total_smart": _mean(final(smart, "E_total")),
         "E_total_naive": _mean(final(naive, "E_total")),
-        "angle_correlation": _mean(
-            [  # angles from each episode's start-to-goal direction [2]
-                angle_correlation(ep["propel_velocity"], ep["fluid_velocity"], heading(ep))
-                for ep in smart
-            ]
-        ),
+        "angle_correlation": _mean(correlations),
+        "angle_correlation_median": _median(correlations),
         "angle_correlation_lab_frame": _mean(
             [angle_correlation(ep["propel_velocity"], ep["fluid_velocity"]) for ep in smart]
         ),
@@ -131,6 +132,7 @@ def evaluation_of(env: MigrationEnv, smart: list[Trajectory]) -> Evaluation:
         "return": _mean([ep["return"] for ep in smart]),
         "outcomes": [ep["outcome"] for ep in smart],
         "release_times": [ep["release_time"] for ep in smart],
+        "starts": [ep["start"].tolist() for ep in smart],
     }
     best = max(smart, key=lambda ep: ep["return"])  # Evaluation.best, drawn with its own points
     start, goal = tuple(best["start"].tolist()), tuple(best["goal"].tolist())
@@ -146,6 +148,13 @@ def _mean(values: list[float]) -> float | None:
     return float(sum(values) / len(values)) if values else None
 
 
+def _median(values: list[float]) -> float | None:
+    """The median of the finite ``values`` (a correlation of a still agent is NaN); None if
+    there are none."""
+    finite = [v for v in values if math.isfinite(v)]
+    return float(statistics.median(finite)) if finite else None
+
+
 def _quartiles(values: list[float]) -> list[float] | None:
     if len(values) < 2:
         return [values[0], values[0]] if values else None
@@ -154,16 +163,17 @@ def _quartiles(values: list[float]) -> list[float] | None:
 
 
 def is_solved(metrics: dict[str, Any], solved) -> bool:
-    """Whether an evaluation meets the bar of ``solved`` (a :class:`SolvedConfig`): enough
-    releases arrive, early enough, with a median energy ratio and angle correlation in bounds."""
+    """Whether an evaluation meets the bar of ``solved`` (a :class:`SolvedConfig`): enough of
+    its episodes arrive, and the medians over them of the arrival time, the energy ratio (over
+    the episodes that arrived) and the angle correlation are in bounds."""
     if not metrics["success_rate"] or metrics["success_rate"] < solved.min_success_rate:
         return False
-    correlation = metrics["angle_correlation"]
+    correlation = metrics["angle_correlation_median"]
     return (
         metrics["energy_ratio_median"] <= solved.max_energy_ratio
         and correlation is not None
         and correlation >= solved.min_angle_correlation
-        and metrics["arrival_time"] <= solved.max_arrival_time
+        and metrics["arrival_time_median"] <= solved.max_arrival_time
     )
 
 
@@ -177,7 +187,6 @@ def add_pair_metrics(evaluation: Evaluation) -> None:
     evaluation.metrics.update(
         pairs=len(evaluation.smart),
         smart_cheaper_share=_mean([float(r < 1) for r in ratios]),
-        arrival_time_median=statistics.median(times) if times else None,
         arrival_time_quartiles=_quartiles(times),
         energy_ratio_deciles=_deciles(ratios),
     )

@@ -68,7 +68,7 @@ def _search_and_write(
         )
     torch.set_num_threads(cfg.train.threads)
     flow = build.make_flow(cfg.flow)
-    eval_env = build.make_eval_env(cfg, flow)  # every agent released at the task's start
+    eval_env = build.make_start_env(cfg, flow)  # one agent, released at the task's start
     task = eval_env.task
     initial = None
     if not from_scratch:

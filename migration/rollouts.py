@@ -101,7 +101,7 @@ def evaluate_snapshots(env: MigrationEnv, actor, snapshots: list) -> list[Evalua
     """:func:`evaluate_policy` of each of S parameter snapshots of ``actor``
     (:func:`migration.agents.sac.policy_snapshot`), all in one rollout.
 
-    ``env`` holds S times the E episodes of one evaluation (``make_eval_env(..., copies=S)``),
+    ``env`` holds S times the E episodes of one evaluation (``make_validation_env(..., copies=S)``),
     snapshot s acting for agents ``s*E .. (s+1)*E - 1``; each evaluation is, to the bit, the one
     the snapshot gets alone (S = 1) on E agents (tests/test_snapshots.py).
     """
@@ -111,9 +111,9 @@ def evaluate_snapshots(env: MigrationEnv, actor, snapshots: list) -> list[Evalua
 
 
 def evaluate_pairs(env: MigrationEnv, actor) -> Evaluation:
-    """:func:`evaluate_actor` over an ``env`` of one agent per origin-destination pair
-    (:func:`migration.build.make_pairs_eval_env`), with the metrics of the pairs
-    (:func:`migration.metrics.add_pair_metrics`)."""
+    """:func:`evaluate_actor` over an ``env`` of one agent per origin-destination pair (the
+    test set of ``eval.pairs``: :func:`migration.build.make_test_envs`), with the metrics of the
+    pairs (:func:`migration.metrics.add_pair_metrics`)."""
     evaluation = evaluate_actor(env, actor)
     add_pair_metrics(evaluation)
     return evaluation

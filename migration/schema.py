@@ -34,6 +34,7 @@ from migration.sizes import (
     update_bytes,
     updates_per_evaluation,
 )
+from migration.splits import has_pairs, is_recorded, max_test_episodes
 
 # Sizes of what a training allocates, bounded before any work (validate: memory_check).
 MAX_EPISODE_STEPS = 100_000  # t_max / dt: the steps of an evaluation episode, all held at once
@@ -229,23 +230,46 @@ class SolvedConfig:
 
 @dataclass
 class EvalConfig:
-    # deterministic rollouts from env.start (the double gyre is deterministic: one is enough); in
-    # a recorded flow each is released at its own time of the recording, held out from training
-    # (with env.start_box / goal_box: each at its own origin-destination pair, drawn with the
-    # seed pairs_seed + 1, the same for every run)
-    episodes: int = 1
+    """The validation and test sets of the task (:mod:`migration.splits`): the periodic
+    evaluations choose best.pt and solved.pt on the validation set alone; the final evaluation
+    reads the test set, once."""
+
+    # validation: episodes of each periodic evaluation (the paper's start and perturbed starts;
+    # in a recorded flow, releases after the training span; with env.start_box / goal_box,
+    # origin-destination pairs drawn with the seed pairs_seed + 1)
+    validation_episodes: int = 32
+    validation_seed: int = 1  # of the perturbed starts
+    # test: the paper's start and test_episodes - 1 perturbed starts of test_seed; in a recorded
+    # flow, test_episodes releases at least t_max apart over the recording of test_flow_seed
+    test_episodes: int = 101
+    test_seed: int = 2
+    start_square: float = 0.05  # side of the square at env.start the perturbed starts fill
+    test_phases: int = 32  # also reported: releases from env.start over one period of the flow
+    test_flow_seed: int | None = None  # flow.seed of the test realisation (a recorded flow)
     figures: bool = True
-    # > 0: the final evaluation is over this many held-out origin-destination pairs, drawn with
-    # the seed pairs_seed from env.start_box and env.goal_box (default: the right and left halves
-    # of the domain, as the paper's 100 experiments), into pairs.csv and Fig-traj_and_ecompare
+    # > 0: the test set is this many held-out origin-destination pairs, drawn with the seed
+    # pairs_seed from env.start_box and env.goal_box (default: the right and left halves of the
+    # domain, as the paper's 100 experiments), into pairs.csv and Fig-traj_and_ecompare
     pairs: int = 0
     pairs_seed: int = 0
 
     def check(self, prefix: str = "eval") -> None:
-        require(1 <= self.episodes <= 10_000, f"{prefix}.episodes", self.episodes, "1..10000")
-        require(0 <= self.pairs <= 10_000, f"{prefix}.pairs", self.pairs, "0..10000")
+        for name in ("validation_episodes", "test_episodes"):
+            value = getattr(self, name)
+            require(1 <= value <= 10_000, f"{prefix}.{name}", value, "1..10000")
         require(
-            0 <= self.pairs_seed < MAX_SEED, f"{prefix}.pairs_seed", self.pairs_seed, "0..2**63 - 2"
+            0 <= self.test_phases <= 10_000, f"{prefix}.test_phases", self.test_phases, "0..10000"
+        )
+        require(0 <= self.pairs <= 10_000, f"{prefix}.pairs", self.pairs, "0..10000")
+        for name in ("validation_seed", "test_seed", "pairs_seed"):
+            value = getattr(self, name)
+            require(0 <= value < MAX_SEED, f"{prefix}.{name}", value, "0..2**63 - 2")
+        require(
+            self.test_seed != self.validation_seed,
+            f"{prefix}.test_seed",
+            self.test_seed,
+            f"another seed than {prefix}.validation_seed={self.validation_seed}: the test starts "
+            "must not be the validation starts",
         )
 
 
@@ -320,6 +344,10 @@ def typed_config(raw: DictConfig) -> TrainConfig:
         raw = OmegaConf.create(OmegaConf.to_container(raw, resolve=True))  # plain: no schema yet
     except OmegaConfBaseException as error:
         raise ConfigError(_omegaconf_refusal(error)) from None
+    stored_eval = raw.get("eval")
+    if isinstance(stored_eval, DictConfig) and "episodes" in stored_eval:
+        # a run from before the validation and test sets: its evaluations were validation's
+        stored_eval["validation_episodes"] = stored_eval.pop("episodes")
     require(raw.flow.name in flows, "flow", raw.flow.name, f"one of {sorted(flows)}")
     require(raw.agent.name in AGENTS, "agent", raw.agent.name, f"one of {sorted(AGENTS)}")
     base = TrainConfig(flow=flows[raw.flow.name](), agent=AGENTS[raw.agent.name]())
@@ -357,15 +385,6 @@ def validate(cfg: TrainConfig, training: bool = True) -> None:
         True,
         f"false: the {cfg.flow.name} flow has no temperature field",
     )
-    span = getattr(cfg.flow, "time_span", None)  # the readable time of a recorded flow
-    if span is not None:
-        latest = span - cfg.env.t_max
-        require(
-            cfg.env.release_time_span <= latest,
-            "env.release_time_span",
-            cfg.env.release_time_span,
-            f"<= {latest:.6g}: the flow's {span:.6g} time units less env.t_max",
-        )
     cfg.train.check()
     cfg.eval.check()
     require(
@@ -374,7 +393,7 @@ def validate(cfg: TrainConfig, training: bool = True) -> None:
         cfg.eval.pairs,
         "0: the policy does not observe its goal (env.observe_goal false)",
     )
-    check_distinct_episodes(cfg)
+    check_episode_sets(cfg)
     cfg.solved.check(cfg.env.dt)
     require(0 <= cfg.seed <= MAX_SEED, "seed", cfg.seed, "0 <= seed <= 2**63 - 1")
     check_device(cfg.device, "device")  # as the solver's (flow.device)
@@ -389,24 +408,77 @@ def validate(cfg: TrainConfig, training: bool = True) -> None:
     check_memory(cfg)
 
 
-def check_distinct_episodes(cfg: TrainConfig) -> None:
-    """Refuse ``eval.episodes`` > 1 where every evaluation episode would be the same one: in a
-    flow without a recording of finite span (the double gyre, a live flow: every release at the
-    same flow time) and without random origins and destinations (``env.start_box``,
-    ``env.goal_box``), each is the deterministic policy from ``env.start`` at that time."""
-    distinct = (
-        getattr(cfg.flow, "time_span", None) is not None
-        or cfg.env.start_box is not None
-        or cfg.env.goal_box is not None
-    )
+def check_episode_sets(cfg: TrainConfig) -> None:
+    """Refuse validation and test sets (:mod:`migration.splits`) that would overlap each other or
+    training, or hold copies of one deterministic episode counted as many."""
+    length, height = cfg.flow.domain
+    side = cfg.eval.start_square
     require(
-        cfg.eval.episodes == 1 or distinct,
-        "eval.episodes",
-        cfg.eval.episodes,
-        f"1 in this {cfg.flow.name} flow without env.start_box or env.goal_box: every "
-        "evaluation episode starts at env.start at the same flow time, so more would be copies "
-        "of one deterministic episode counted as many",
+        0 <= side <= min(length, height),
+        "eval.start_square",
+        side,
+        f"0 <= side <= {min(length, height):g} (the domain's smaller side)",
     )
+    if is_recorded(cfg):
+        latest = cfg.flow.time_span - cfg.env.t_max
+        require(
+            cfg.env.release_time_span <= latest,
+            "env.release_time_span",
+            cfg.env.release_time_span,
+            f"<= {latest:.6g}: the flow's {cfg.flow.time_span:.6g} time units less env.t_max",
+        )
+    if has_pairs(cfg):
+        require(
+            cfg.eval.pairs > 0,
+            "eval.pairs",
+            cfg.eval.pairs,
+            ">= 1 with env.start_box or env.goal_box: held-out origin-destination pairs are "
+            "the test set of a task that draws them",
+        )
+    elif is_recorded(cfg):
+        span, t_max, duration = cfg.env.release_time_span, cfg.env.t_max, cfg.flow.time_span
+        require(
+            span <= duration - 2 * t_max,
+            "env.release_time_span",
+            span,
+            f"<= {duration - 2 * t_max:.6g}: the flow's {duration:.6g} time units less twice "
+            "env.t_max, so that the validation releases, after the flow time training reads, "
+            "end inside the recording",
+        )
+        most = max_test_episodes(cfg)
+        require(
+            cfg.eval.test_episodes <= most,
+            "eval.test_episodes",
+            cfg.eval.test_episodes,
+            f"1..{most}: test releases env.t_max={t_max:g} or more apart in a recording of "
+            f"{duration:.6g} time units, so that no two read the same flow time",
+        )
+        require(
+            cfg.eval.test_flow_seed is not None and cfg.eval.test_flow_seed != cfg.flow.seed,
+            "eval.test_flow_seed",
+            cfg.eval.test_flow_seed,
+            f"a seed other than flow.seed={cfg.flow.seed}: the test set is a second recording, "
+            "another realisation of the flow",
+        )
+    else:
+        for name in ("validation_episodes", "test_episodes"):
+            count = getattr(cfg.eval, name)
+            require(
+                count == 1 or side > 0,
+                f"eval.{name}",
+                count,
+                "1 with eval.start_square=0: every episode would start at env.start at flow "
+                "time 0, copies of one deterministic episode counted as many",
+            )
+    if cfg.eval.test_flow_seed is not None:
+        require(
+            hasattr(cfg.flow, "seed") and cfg.eval.test_flow_seed != cfg.flow.seed,
+            "eval.test_flow_seed",
+            cfg.eval.test_flow_seed,
+            f"null in this {cfg.flow.name} flow (it has no seed), or one other than flow.seed"
+            if not hasattr(cfg.flow, "seed")
+            else f"a seed other than flow.seed={cfg.flow.seed}",
+        )
 
 
 def check_memory(cfg: TrainConfig) -> None:
@@ -450,21 +522,23 @@ def check_memory(cfg: TrainConfig) -> None:
         f"in one evaluation, {updates:.6g} updates apart (train.eval_every_frames x "
         "agent.updates_per_frame)",
     )
-    episodes, every = cfg.eval.episodes, cfg.train.eval_snapshot_every
-    key, value = ("eval.episodes", episodes) if episodes >= snapshots else (
+    episodes, every = cfg.eval.validation_episodes, cfg.train.eval_snapshot_every
+    key, value = ("eval.validation_episodes", episodes) if episodes >= snapshots else (
         "train.eval_snapshot_every", every
     )  # fmt: skip
     fits(
         evaluation_bytes(cfg, episodes * snapshots) + snapshots_bytes(cfg),
         key,
         value,
-        f"an evaluation of eval.episodes={episodes} x {snapshots} policies "
+        f"an evaluation of eval.validation_episodes={episodes} x {snapshots} policies "
         f"(train.eval_snapshot_every={every}) of {episode_steps(cfg)} steps",
     )
+    tests = ("eval.pairs", cfg.eval.pairs) if cfg.eval.pairs else (
+        "eval.test_episodes", cfg.eval.test_episodes
+    )  # fmt: skip
     fits(
-        evaluation_bytes(cfg, cfg.eval.pairs),
-        "eval.pairs",
-        cfg.eval.pairs,
-        f"an evaluation of eval.pairs={cfg.eval.pairs} of {episode_steps(cfg)} steps",
+        evaluation_bytes(cfg, max(tests[1], cfg.eval.test_phases)),
+        *tests,
+        f"a test evaluation of {tests[0]}={tests[1]} of {episode_steps(cfg)} steps",
     )
     fits(update_bytes(cfg), "agent.batch_size", cfg.agent.batch_size, "an update's batch")

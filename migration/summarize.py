@@ -5,8 +5,8 @@ Reads every job of a ``python -m migration.train -m ...`` sweep (its ``.hydra/ov
 
 - ``summary.csv``: a row per job: its swept values and seed, ``status`` (``ok``, or ``failed``
   for a job with no metrics: one that failed, was refused, is still running or never started),
-  success, arrival time, E_propel of the smart and the naive agent, energy ratio, angle
-  correlations, frames and wall-clock in all and to the first evaluation that met the bar;
+  on its held-out test set (:mod:`migration.splits`) the success, arrival time, E_propel of the
+  smart and the naive agent, energy ratio and angle correlations, and the frames and wall-clock in all and to the first validation that met the bar;
 - ``summary_by_value.csv``: a row per swept value (the seeds pooled): the median and the
   interquartile mean (IQM) of the energy ratio over the seeds, each with a 95 % percentile
   bootstrap confidence interval (as rliable recommends for few runs), the mean success rate;
@@ -55,15 +55,18 @@ from migration.checks import DamagedFileError, one_line
 from migration.logs import read_episodes, read_evaluations
 from migration.persistence import stored_config
 from migration.run_folder import BEST, CHECKPOINTS, RunFolder
+from migration.splits import TEST
 
-METRIC_COLUMNS = (
+METRIC_COLUMNS = (  # of each job's test set (eval/metrics.json)
     "success_rate",
     "arrival_time",
+    "arrival_time_median",
     "E_propel_smart",
     "E_propel_naive",
     "energy_ratio",
     "energy_ratio_median",
     "angle_correlation",
+    "angle_correlation_median",
     "angle_correlation_circular",
 )
 FINAL = "final"  # eval_dir(FINAL, FINAL): the evaluation folder of the final policy, eval/
@@ -450,7 +453,7 @@ def trajectory_panels(jobs: list[Job], rows: list[dict[str, Any]], keys: list[st
         run = RunFolder(job.folder)
         try:  # a received job's config and checkpoint: refused, never used, where damaged
             cfg = stored_config(run)
-            env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
+            env = build.make_test_envs(cfg)[TEST]
             checkpoint = run.checkpoint(job.metrics.get("checkpoint", BEST))
             evaluation = evaluate_actor(env, build.load_policy(cfg, env, checkpoint))
         except (ValueError, RuntimeError, OSError) as error:

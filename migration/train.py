@@ -80,8 +80,9 @@ def train(cfg: schema.TrainConfig, run_dir: Path, resume: bool = False) -> dict[
     state = make_training_state(cfg, flow)
     rng = state.restore(run) if resume else None
     logs = Logs(run, state.progress.frames if resume else None)
-    # the evaluation's env for S policy snapshots (S = 1: the policy now alone), made once per S
-    eval_env = functools.cache(functools.partial(build.make_eval_env, cfg, flow))
+    # the validation set's env for S policy snapshots (S = 1: the policy now alone), made once
+    # per S; the test set is read only by the final evaluation (evaluate_run)
+    eval_env = functools.cache(functools.partial(build.make_validation_env, cfg, flow))
     multistep = build.make_multistep(cfg.agent)
     collector = build.make_collector(cfg, state.env, state.actor, state.progress.frames)
     if rng is not None:  # after the collector, whose construction draws random numbers

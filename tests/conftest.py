@@ -18,6 +18,7 @@ import pytest
 import torch
 
 from migration.bench.time_to_solved import TINY_TRAINING
+from migration.flows import Flow
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -146,6 +147,7 @@ def carried_run(tmp_path_factory) -> Path:
         "env.start=[0.2,0.8]",
         f"env.goal=[{goal[0]},{goal[1]}]",
         "env.propel_max=1e-4",
+        "eval.start_square=0.01",  # starts the current carries within delta_0 of the goal
         "solved.max_energy_ratio=100",
         "solved.min_angle_correlation=-1",
         "train.stop_when_solved=true",
@@ -153,3 +155,65 @@ def carried_run(tmp_path_factory) -> Path:
     )
     assert result.returncode == 0, result.stderr[-3000:]
     return run_dir
+
+
+class ReadLog(Flow):
+    """A flow that passes every read to ``flow`` and logs it as ``(phase[0], positions [N, 2],
+    flow times [N])`` into ``reads``: what a run read of which flow, and when."""
+
+    def __init__(self, flow: Flow, reads: list, phase: list[str]):
+        super().__init__()
+        self.flow, self.reads, self.phase = flow, reads, phase
+        self.length, self.height = flow.length, flow.height
+
+    @property
+    def period(self) -> float | None:
+        return self.flow.period
+
+    @property
+    def max_speed(self) -> float:
+        return self.flow.max_speed
+
+    def velocity(self, pos: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        self.reads.append((self.phase[0], pos.detach().clone(), t.detach().clone()))
+        return self.flow.velocity(pos, t)
+
+    def temperature(self, pos: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        return self.flow.temperature(pos, t)
+
+    def advance(self, dt: float) -> None:
+        self.flow.advance(dt)
+
+    def inside(self, pos: torch.Tensor) -> torch.Tensor:
+        return self.flow.inside(pos)
+
+    def __getattr__(self, name: str):  # what else a figure asks of the flow
+        try:
+            return super().__getattr__(name)
+        except AttributeError:
+            return getattr(self.flow, name)
+
+
+@contextlib.contextmanager
+def reads_logged(monkeypatch_context) -> Iterator[list]:
+    """Every flow a run builds (:func:`migration.build.make_flow`) as a :class:`ReadLog`, its
+    reads tagged ``"training"`` until the final evaluation (:func:`evaluate_run`) starts, then
+    ``"final"``; yields ``[(flow config, phase, positions, times), ...]``."""
+    from migration import build, evaluate
+
+    log: list = []
+    phase = ["training"]
+    make_flow, evaluate_run = build.make_flow, evaluate.evaluate_run
+
+    def logged_flow(flow_cfg):
+        reads: list = []
+        log.append((flow_cfg, reads))
+        return ReadLog(make_flow(flow_cfg), reads, phase)
+
+    def final_evaluation(*args, **kwargs):
+        phase[0] = "final"
+        return evaluate_run(*args, **kwargs)
+
+    monkeypatch_context.setattr(build, "make_flow", logged_flow)
+    monkeypatch_context.setattr(evaluate, "evaluate_run", final_evaluation)
+    yield log

@@ -20,6 +20,6 @@ def test_the_animation_command_writes_a_gif_of_the_run(tiny_run):
 
 def test_an_episode_the_run_does_not_have_is_refused_by_name(tiny_run, capsys):
     with pytest.raises(SystemExit) as stop:
-        animate.main([str(tiny_run), "--episode", "5"])
+        animate.main([str(tiny_run), "--episode", "101"])  # of the 101 of the test set
     assert stop.value.code == 1
-    assert capsys.readouterr().err.startswith("error: --episode=5 is not allowed")
+    assert capsys.readouterr().err.startswith("error: --episode=101 is not allowed")

@@ -226,7 +226,7 @@ def test_a_policy_of_other_network_sizes_is_refused_by_name(tiny_run, tmp_path):
     run = RunFolder(copy_run(tiny_run, tmp_path))
     cfg = stored_config(run)
     cfg.agent.hidden_sizes = [8, 8]
-    env = build.make_eval_env(cfg, build.make_flow(cfg.flow))
+    env = build.make_start_env(cfg, build.make_flow(cfg.flow))
     with pytest.raises(CheckpointError, match="does not fit this configuration"):
         build.load_policy(cfg, env, run.checkpoint("best.pt"))
 

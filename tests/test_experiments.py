@@ -11,7 +11,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from PIL import Image
 
-from migration import build, evaluate, schema
+from migration import build, evaluate, schema, splits
 from migration.summarize import summarize
 from tests.conftest import ROOT, TINY_TRAIN, run_in_process
 
@@ -124,8 +124,8 @@ def sweep_and_summarize(sweep_dir, *launcher):
     assert all(int(r["frames"]) == 1024 for r in rows)
     groups = read_csv(sweep_dir / "summary_by_value.csv")
     assert [g["flow.eps"] for g in groups] == ["0.2", "0.25"]
-    for group, row in zip(groups, rows, strict=True):  # one seed: the IQM is its ratio
-        assert float(group["energy_ratio_iqm"]) == pytest.approx(float(row["energy_ratio"]))
+    for group, row in zip(groups, rows, strict=True):  # one seed: the IQM is its median ratio
+        assert float(group["energy_ratio_iqm"]) == pytest.approx(float(row["energy_ratio_median"]))
     for name in ("Fig-sweep-trajectories", "Fig-sweep-energy-ratio", "Fig-sweep-training"):
         with Image.open(sweep_dir / f"{name}.png") as image:
             assert image.size[0] > 300
@@ -180,14 +180,15 @@ def test_a_bad_evaluation_override_is_refused_by_name_before_any_work(
 def test_the_held_out_pairs_are_fixed_and_drawn_inside_their_boxes():
     cfg = schema.typed_config(composed(["+experiment=random_pairs"]))
     flow = build.make_flow(cfg.flow)
-    starts, goals = build.evaluation_pairs(cfg, flow, 100, cfg.eval.pairs_seed)
+    domain = (flow.length, flow.height)
+    starts, goals = splits.pairs(cfg, domain, 100, cfg.eval.pairs_seed)
     cfg.seed = 7  # another training seed: the same held-out pairs
-    again = build.evaluation_pairs(cfg, flow, 100, cfg.eval.pairs_seed)
+    again = splits.pairs(cfg, domain, 100, cfg.eval.pairs_seed)
     assert torch.equal(starts, again[0]) and torch.equal(goals, again[1])
     assert ((starts[:, 0] >= 1) & (starts[:, 0] <= 2)).all()
     assert ((goals[:, 0] >= 0) & (goals[:, 0] <= 1)).all()
     assert ((starts[:, 1] >= 0) & (starts[:, 1] <= 1) & (goals[:, 1] <= 1)).all()
-    validation = build.make_eval_env(cfg, flow).reset()  # the periodic evaluations' pairs
+    validation = build.make_validation_env(cfg, flow).reset()  # the periodic evaluations' pairs
     assert not (validation["goal"][:, None] == goals[None]).all(-1).any()  # none held out
 
 
@@ -197,7 +198,7 @@ def test_a_goal_conditioned_run_ends_with_the_pairs_evaluation(tmp_path):
         "migration.train",
         "+experiment=random_pairs",
         *TINY_TRAIN,
-        "eval.episodes=4",
+        "eval.validation_episodes=4",
         "eval.pairs=8",
         f"hydra.run.dir={run_dir}",
     )

@@ -53,7 +53,9 @@ def test_open_loop_command_writes_metrics_schedule_and_figures_of_a_run(carried_
     out = carried_run / "open_loop"
     metrics = json.loads((out / "metrics.json").read_text())
     policy = json.loads((carried_run / "eval" / "metrics.json").read_text())
-    assert set(metrics) >= set(policy) - {"checkpoint"}
+    test_set = {"set", "meets_bar", "paper_start", "test_phases", "validation", "selection"}
+    assert set(metrics) >= set(policy) - {"checkpoint", *test_set}
+    assert metrics["episodes"] == 1  # from the paper's start
     assert metrics["success_rate"] == 1.0
     saved = torch.load(out / "schedule.pt", weights_only=True)
     assert saved["schedule"].shape[-1] == 2 and saved["dt"] == pytest.approx(0.1)

@@ -202,10 +202,10 @@ def test_a_damaged_stored_config_is_refused_in_one_line(received, text, message)
 
 
 def test_a_stored_config_out_of_range_is_refused_as_a_fresh_one_would_be(received):
-    set_config(received, "eval.episodes", 0)
+    set_config(received, "eval.validation_episodes", 0)
     result = run_in_process("migration.evaluate", str(received))
     assert result.returncode == 1
-    assert result.stderr.startswith("error: eval.episodes=0 is not allowed")
+    assert result.stderr.startswith("error: eval.validation_episodes=0 is not allowed")
 
 
 # ------------------------------------------------------------- interpolations are never resolved

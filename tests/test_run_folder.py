@@ -38,8 +38,11 @@ def test_a_run_folder_from_before_evaluates(old_run):
     stored = json.loads((old_run / "eval" / "metrics.json").read_text())
     metrics = evaluate_run(old_run)
     assert metrics["checkpoint"] == "best.pt"
-    assert metrics["return"] == pytest.approx(stored["return"], abs=1e-6)
-    assert metrics["outcomes"] == ["timeout"] and metrics["energy_ratio"] is None
+    # its evaluation then, from the paper's start, is now the test set's first episode
+    start = metrics["paper_start"]
+    assert start["return"] == pytest.approx(stored["return"], abs=1e-6)
+    assert start["outcomes"] == ["timeout"] and start["energy_ratio"] is None
+    assert metrics["episodes"] == 101 and metrics["validation"]["episodes"] == 1
 
 
 def test_a_run_folder_from_before_resumes(old_run):

@@ -170,10 +170,23 @@ TRAIN_BOUNDARIES = [
     Boundary("train.eval_snapshot_every", 0, -1),
     Boundary("train.threads", 1, 0),
     Boundary("train.threads", 1024, 1025),
-    Boundary("eval.episodes", 1, 0),
-    Boundary("eval.episodes", 10_000, 10_001, {"env.start_box": [1.0, 0.0, 2.0, 1.0]}),
-    # the double gyre without random origins or destinations: more would be copies of one
-    Boundary("eval.episodes", 1, 2),
+    Boundary("eval.validation_episodes", 1, 0),
+    Boundary("eval.validation_episodes", 10_000, 10_001, {"train.eval_snapshot_every": 0}),
+    Boundary("eval.test_episodes", 1, 0),
+    Boundary("eval.test_episodes", 10_000, 10_001),
+    Boundary("eval.test_phases", 0, -1),
+    Boundary(
+        "eval.start_square",
+        0.0,
+        below(0.0),
+        {"eval.validation_episodes": 1, "eval.test_episodes": 1},
+    ),
+    Boundary("eval.start_square", 1.0, above(1.0)),  # the domain's smaller side
+    # the double gyre's starts all at env.start: more would be copies of one episode
+    Boundary("eval.validation_episodes", 1, 2, {"eval.start_square": 0.0, "eval.test_episodes": 1}),
+    Boundary("eval.test_episodes", 1, 2, {"eval.start_square": 0.0, "eval.validation_episodes": 1}),
+    # drawn origins and destinations are tested on held-out pairs
+    Boundary("eval.pairs", 1, 0, {"env.start_box": [1.0, 0.0, 2.0, 1.0]}),
     Boundary("env.release_time_span", 0.0, below(0.0)),
     # train, eval, solved: a bar an evaluation can meet, within its metric's range
     Boundary("solved.min_success_rate", above(0.0), 0.0),
@@ -221,9 +234,9 @@ def test_the_first_refused_training_value_names_the_field(overrides, key):
     ids=["start_box", "goal_box"],
 )
 def test_evaluation_episodes_at_drawn_pairs_of_the_double_gyre_are_distinct(overrides):
-    validate(configure(train_config, {**overrides, "eval.episodes": 4}))
+    validate(configure(train_config, {**overrides, "eval.validation_episodes": 4, "eval.pairs": 8}))
     with pytest.raises(ConfigError, match="copies of one deterministic episode"):
-        validate(configure(train_config, {"eval.episodes": 4}))
+        validate(configure(train_config, {"eval.start_square": 0.0}))
 
 
 def non_finite_cases(keys: list[str]) -> list[Any]:
@@ -363,14 +376,17 @@ def test_a_compiled_update_without_a_cpp_compiler_is_refused_before_any_work(mon
 def test_a_recorded_flow_releases_its_evaluation_episodes_at_their_own_times():
     from migration.flows.rayleigh_benard import RecordedRayleighBenardConfig
 
-    def rb(mode: str) -> TrainConfig:
+    def rb(mode: str, **evaluation: Any) -> TrainConfig:
         cfg = TrainConfig(flow=RecordedRayleighBenardConfig(mode=mode), agent=SACConfig())
-        cfg.eval.episodes = 32
+        cfg.eval.validation_episodes, cfg.eval.test_flow_seed = 32, 1
+        for key, value in evaluation.items():
+            setattr(cfg.eval, key, value)
         return cfg
 
     validate(rb("recorded"))  # 32 release times spread over the recording
-    # live: every agent rides the one solver from its start, at one time
-    assert_refused(validate, rb("live"), "eval.episodes")
+    # live: every agent rides the one solver at one time: its episodes differ by their starts
+    validate(rb("live"))
+    assert_refused(validate, rb("live", start_square=0.0), "eval.validation_episodes")
 
 
 # ------------------------------------------------------------------ allocations beyond memory
@@ -383,8 +399,8 @@ GIB = 2**30
         ({"agent.buffer_size": 40_000_000}, "agent.buffer_size"),
         ({"env.num_agents": 100_000, "train.steps_per_batch": 100}, "train.steps_per_batch"),
         (
-            {"eval.episodes": 10_000, "env.start_box": [1.0, 0.0, 2.0, 1.0], "env.dt": 0.01},
-            "eval.episodes",
+            {"eval.validation_episodes": 10_000, "env.dt": 0.01},
+            "eval.validation_episodes",
         ),
         ({"eval.pairs": 10_000, "env.observe_goal": True, "env.dt": 0.01}, "eval.pairs"),
         ({"train.eval_snapshot_every": 2}, "train.eval_snapshot_every"),  # 5121 snapshots

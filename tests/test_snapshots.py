@@ -72,9 +72,10 @@ def test_a_snapshots_action_is_torchrls_deterministic_tanh_normal_action_to_the_
 
 def test_copies_of_the_evaluation_env_repeat_its_releases_and_pairs(tiny_run):
     cfg = stored_config(RunFolder(tiny_run))
-    cfg.eval.episodes, cfg.env.start_box, cfg.env.goal_box = 2, [1.2, 0.2, 1.8, 0.8], None
+    cfg.eval.validation_episodes = 2
+    cfg.env.start_box, cfg.env.goal_box = [1.2, 0.2, 1.8, 0.8], None
     flow = build.make_flow(cfg.flow)
-    one, three = build.make_eval_env(cfg, flow), build.make_eval_env(cfg, flow, copies=3)
+    one, three = build.make_validation_env(cfg, flow), build.make_validation_env(cfg, flow, 3)
     assert three.num_agents == 3 * one.num_agents == 6
     first, copies = one.reset(), three.reset()
     for key in ("position", "goal", "flow_time_offset"):
@@ -88,11 +89,11 @@ def test_each_snapshots_evaluation_is_its_own_evaluation_alone(tiny_run):
     cfg = stored_config(run)
     cfg.env.t_max = 8.0  # long enough for some releases to arrive
     flow = build.make_flow(cfg.flow)
-    alone_env = build.make_eval_env(cfg, flow)
+    alone_env = build.make_validation_env(cfg, flow)
     actor = build.load_policy(cfg, alone_env, run.checkpoint("best.pt"))
     torch.manual_seed(1)
     snapshots = [policy_snapshot(actor), *nudged_snapshots(actor, 4, size=0.3)]
-    batched = evaluate_snapshots(build.make_eval_env(cfg, flow, copies=5), actor, snapshots)
+    batched = evaluate_snapshots(build.make_validation_env(cfg, flow, 5), actor, snapshots)
     assert len(batched) == 5
     for snapshot, evaluation in zip(snapshots, batched, strict=True):
         (alone,) = evaluate_snapshots(alone_env, actor, [snapshot])

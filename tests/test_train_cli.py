@@ -154,7 +154,8 @@ def test_snapshots_since_the_last_evaluation_are_evaluated_and_change_nothing_el
     saved = load_checkpoint(run_dir / "checkpoints" / "best.pt")["metrics"]
     assert (str(saved["frames"]), str(saved["updates"])) == (best["frames"], best["updates"])
     final = json.loads((run_dir / "eval" / "metrics.json").read_text())
-    assert final["checkpoint"] == "best.pt" and final["return"] == saved["return"]
+    assert final["checkpoint"] == "best.pt" and final["validation"]["return"] == saved["return"]
+    assert final["set"] == "test" and final["selection"]["policies_screened"] == len(ours)
     assert best not in [group[-1] for group in groups]  # a snapshot, not a policy now
 
 
@@ -245,11 +246,15 @@ def test_stop_when_solved_keeps_and_evaluates_the_first_policy_that_meets_the_ba
     assert last["progress"]["first_solved"] == solved["metrics"]["frames"] == int(first["frames"])
     assert last["progress"]["frames"] == 1024  # stopped at that first evaluation
     metrics = json.loads((run_dir / "eval" / "metrics.json").read_text())
-    assert metrics["checkpoint"] == "solved.pt" and metrics["success_rate"] == 1.0
-    assert metrics["E_propel_naive"] > 0 and metrics["energy_ratio"] == pytest.approx(
-        metrics["E_propel_smart"] / metrics["E_propel_naive"]
+    assert metrics["checkpoint"] == "solved.pt" and metrics["validation"]["success_rate"] == 1.0
+    assert metrics["selection"]["policies_screened"] == 1  # the first policy evaluated
+    # the test set: every start is carried to the goal
+    assert metrics["set"] == "test" and metrics["success_rate"] == 1.0
+    start = metrics["paper_start"]
+    assert start["E_propel_naive"] > 0 and start["energy_ratio"] == pytest.approx(
+        start["E_propel_smart"] / start["E_propel_naive"]
     )
-    assert metrics["energy_ratio_median"] == metrics["energy_ratio"]
+    assert start["energy_ratio_median"] == start["energy_ratio"]
 
 
 # ------------------------------------------------------------------- one folder, one writer

@@ -4,9 +4,14 @@
 [--cold] [train overrides ...]`` runs ``python -m migration.train`` with its defaults (plus any
 overrides and ``seed=<s>``) once per seed, one after the other, each in a fresh run folder, and
 reports for each seed the time from launching the command to the first evaluation of the
-deterministic policy from the paper's start that meets ``solved`` (success, energy ratio, angle
-correlation, arrival time), with the frames and updates at that evaluation; and over the seeds
-the median, min and max of those times, frames and updates, and how many seeds met the bar.
+deterministic policy on the validation set that meets ``solved`` (the share of its episodes that
+arrive, and the medians of the energy ratio, angle correlation and arrival time), with the frames
+and updates at that evaluation and its validation figures; then the final evaluation of that
+policy on the held-out test set (:mod:`migration.splits`): the same figures, whether they meet
+the bar, those of its episode from the paper's start and of its releases over one period, and
+how many policies were screened before the chosen one and how many of its 20 nearest snapshots
+also met the bar. Over the seeds: the median, min and max of the times, frames and updates, how
+many seeds met the bar on validation, and how many on the test set.
 
 A seed that does not meet the bar within ``train.total_frames`` (or ``--budget``) counts as
 never: its time is null, and the median and max over the seeds are null once half of them
@@ -24,6 +29,7 @@ after the first on a machine does; the first training with a config on a machine
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import shutil
 import statistics
@@ -89,9 +95,12 @@ def train_one(seed: int, overrides: list[str], budget: float) -> dict[str, Any]:
         row = max(rows, key=lambda r: -math.inf if r["return"] is None else r["return"])
     else:
         row = {}
+    metrics_json = RunFolder(run_dir).root / "eval" / "metrics.json"
+    final = json.loads(metrics_json.read_text()) if metrics_json.is_file() else {}
     return {
         "seed": seed,
         "run_dir": run_dir,
+        "final": final,  # the final evaluation: the test set, and its validation
         "solved": bool(solved),
         "seconds": row["unix_time"] - launched if solved else math.nan,
         "since_launch": row["unix_time"] - launched if row else math.nan,
@@ -132,11 +141,22 @@ def seed_records(result: dict[str, Any]) -> list[Record]:
         Record(f"{tag}/seconds_to_solved", result["seconds"], "s"),
         Record(f"{tag}/frames", number("frames"), "frames"),
         Record(f"{tag}/updates", number("updates"), "updates"),
-        Record(f"{tag}/return", number("return"), ""),
-        Record(f"{tag}/arrival_time", number("arrival_time"), "t"),
-        Record(f"{tag}/energy_ratio", number("energy_ratio"), ""),
-        Record(f"{tag}/angle_correlation", number("angle_correlation"), ""),
     ]
+    for key, unit in VALIDATION_FIGURES:  # of the chosen policy, on the validation set
+        records.append(Record(f"{tag}/validation/{key}", number(key), unit))
+    final = result["final"]
+    for part, values in (
+        ("test", final),
+        ("paper_start", final.get("paper_start", {})),
+        ("test_phases", final.get("test_phases", {})),
+    ):
+        for key, unit in TEST_FIGURES:
+            if key in values:
+                records.append(Record(f"{tag}/{part}/{key}", float_or_nan(values[key]), unit))
+    for key in ("policies_screened", "neighbours_meeting_bar"):
+        value = final.get("selection", {}).get(key)
+        if value is not None:
+            records.append(Record(f"{tag}/{key}", value, "policies"))
     if all(row.get(f"{phase}_s") is not None for phase in PHASES):
         total = result["since_launch"]  # launch to this evaluation
         loop = number("wall_time")  # the loop's start to this evaluation
@@ -144,6 +164,22 @@ def seed_records(result: dict[str, Any]) -> list[Record]:
         for phase in PHASES:
             records.append(Record(f"{tag}/{phase}_s", number(f"{phase}_s"), "s", total))
     return records
+
+
+# What each seed's records hold of the chosen policy's validation evaluation (its row of
+# evaluations.csv) and of the final evaluation on the test set (eval/metrics.json).
+VALIDATION_FIGURES = (
+    ("success_rate", ""),
+    ("arrival_time_median", "t"),
+    ("energy_ratio_median", ""),
+    ("angle_correlation_median", ""),
+)
+TEST_FIGURES = (*VALIDATION_FIGURES, ("meets_bar", "bool"))
+
+
+def float_or_nan(value: Any) -> float:
+    """A metric as a number: None (nothing arrived) as NaN, True/False as 1/0."""
+    return math.nan if value is None else float(value)
 
 
 def summary_records(results: list[dict[str, Any]]) -> list[Record]:
@@ -166,6 +202,8 @@ def summary_records(results: list[dict[str, Any]]) -> list[Record]:
             records.append(Record(f"train/{name}/{label}", finite(statistic(values)), unit))
     solved = sum(r["solved"] for r in results)
     records.append(Record("train/seeds_solved", solved, "seeds", len(results)))
+    tested = sum(bool(r["final"].get("meets_bar")) for r in results)
+    records.append(Record("train/seeds_meeting_bar_on_test", tested, "seeds", len(results)))
     return records
 
 

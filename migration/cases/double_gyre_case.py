@@ -10,11 +10,13 @@ from migration.flows.double_gyre import DoubleGyreConfig
 
 def figures(out: Path, evaluation, episodes: dict | None) -> list[Path]:
     """Fig-DG_trajectory, -trajectory-compare, -energy-compare, _trajectory_with_prop_velocity
-    and, given the training episodes (``logs.read_episodes``), Fig-DG-training."""
+    of episode 0 (of the test set: the paper's start at flow time 0) and, given the training
+    episodes (``logs.read_episodes``), Fig-DG-training."""
     from migration import plots  # matplotlib is imported only where figures are drawn
 
-    smart, naive = evaluation.smart[evaluation.best], evaluation.naive[evaluation.best]
-    flow, start, goal = evaluation.flow, evaluation.start, evaluation.goal
+    smart, naive = evaluation.smart[0], evaluation.naive[0]
+    flow = evaluation.flow
+    start, goal = tuple(smart["start"].tolist()), tuple(smart["goal"].tolist())
     drawn = {
         "Fig-DG_trajectory": plots.figure_trajectory(flow, smart, start, goal),
         "Fig-DG-trajectory-compare": plots.figure_trajectory_compare(

@@ -17,7 +17,8 @@ from migration.flows.rayleigh_benard import RecordedRayleighBenardConfig
 
 
 def figures(out: Path, evaluation, episodes: dict | None) -> list[Path]:
-    """Fig-RB_trajectory, -trajectory-compare, -energy-compare of the best release and, given
+    """Fig-RB_trajectory, -trajectory-compare, -energy-compare of the best-return release (of
+    the test set: in the test recording) and, given
     the training episodes, Fig-RB-training with insets of two failed releases and the best."""
     from migration import plots  # matplotlib is imported only where figures are drawn
 
@@ -47,7 +48,7 @@ CASE = Case(
         # component of u_propel bounded by 0.02 (0.35 U in lattice units at Mach 0.1); dt 0.5
         # moves an agent at most 0.045 H a step, under delta_0; t_max 150 = 8.7 free-fall times,
         # twice the paper's arrival at t ~ 65; training releases into the first 2500 time units
-        # (144 free-fall times) of the default recording, evaluation into the rest.
+        # (144 free-fall times) of the default recording.
         "env": {
             "start": [2.0, 1.0],
             "goal": [0.25, 0.8],
@@ -58,8 +59,10 @@ CASE = Case(
             "random_start_time": 0.0,
             "release_time_span": 2500.0,
         },
-        # releases at 32 held-out times of the recording; the paper keeps the best-return policy
-        "eval": {"episodes": 32},
+        # validation: 32 releases after the flow time training reads (2650-3314); test: 20
+        # releases 174 time units apart (t_max 150: no two read the same flow time) over a
+        # second recording, of flow.seed 1 (migration.splits)
+        "eval": {"validation_episodes": 32, "test_episodes": 20, "test_flow_seed": 1},
         "solved": {"min_success_rate": 0.5, "max_energy_ratio": 1 / 3, "max_arrival_time": 150.0},
     },
     figures=figures,

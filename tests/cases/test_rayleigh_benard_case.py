@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from tests.conftest import TINY_TRAIN, run_in_process
+from tests.conftest import TINY_TRAIN, reads_logged, run_in_process
 
 # A coarse Ra = 1e5 cell, recorded for 20 free-fall times after 5 of spin-up: seconds to make.
 TINY_RECORDING = [
@@ -20,36 +20,57 @@ TINY_RECORDING = [
     "flow.stored_resolution=16",
     "flow.units=free_fall",
 ]
-TINY_TASK = ["env.dt=0.1", "env.propel_max=0.2", "env.release_time_span=10", "eval.episodes=4"]
+TINY_TASK = [
+    "env.dt=0.1",
+    "env.propel_max=0.2",
+    "env.release_time_span=10",
+    "eval.validation_episodes=4",
+    "eval.test_episodes=4",
+]
 
 
 @pytest.fixture(scope="module")
 def rb_run(tmp_path_factory):
+    """A tiny training, every flow it builds logging its reads (:func:`reads_logged`)."""
     root = tmp_path_factory.mktemp("rb")
     run_dir = root / "run"
-    result = run_in_process(
-        "migration.train",
-        *TINY_TRAIN,
-        *TINY_RECORDING,
-        *TINY_TASK,
-        f"flow.cache_dir={root / 'recordings'}",
-        f"hydra.run.dir={run_dir}",
-    )
+    with pytest.MonkeyPatch.context() as patch, reads_logged(patch) as log:
+        result = run_in_process(
+            "migration.train",
+            *TINY_TRAIN,
+            *TINY_RECORDING,
+            *TINY_TASK,
+            f"flow.cache_dir={root / 'recordings'}",
+            f"hydra.run.dir={run_dir}",
+        )
     assert result.returncode == 0, result.stderr[-3000:]
-    return run_dir
+    return run_dir, log
 
 
-def test_training_evaluates_over_held_out_release_times_and_draws_the_rb_figures(rb_run):
-    metrics = json.loads((rb_run / "eval" / "metrics.json").read_text())
+def test_training_validates_after_its_span_and_tests_on_a_second_recording(rb_run):
+    run_dir, log = rb_run
+    metrics = json.loads((run_dir / "eval" / "metrics.json").read_text())
     assert metrics["flow"]["name"] == "rayleigh_benard" and metrics["episodes"] == 4
     assert len(metrics["outcomes"]) == 4 and 0.0 <= metrics["success_rate"] <= 1.0
-    # four releases spread over [release_time_span, duration - t_max] = [10, 17]
-    assert metrics["release_times"] == pytest.approx([10.0, 12 + 1 / 3, 14 + 2 / 3, 17.0])
+    # validation: four releases over [release_time_span + t_max, duration - t_max] = [13, 17]
+    assert metrics["validation"]["release_times"] == pytest.approx(
+        [13.0, 14 + 1 / 3, 15 + 2 / 3, 17.0]
+    )
+    # test: four releases t_max = 3 or more apart over [0, 17] of the recording of seed 1
+    assert metrics["release_times"] == pytest.approx([0.0, 17 / 3, 34 / 3, 17.0])
+    assert metrics["independent_releases"] == 4 and metrics["test_flow_seed"] == 1
+    # the training recording (seed 0) is read in training, the test recording (seed 1) only
+    # by the final evaluation, and training reads no flow time of the validation block
+    by_seed = {}
+    for flow_cfg, reads in log:
+        by_seed.setdefault(flow_cfg.seed, []).extend(reads)
+    assert {phase for phase, _, _ in by_seed[1]} == {"final"}
+    assert any(phase == "training" for phase, _, _ in by_seed[0])
     for key in ("energy_ratio_median", "energy_ratio_quartiles", "angle_correlation_circular"):
         assert key in metrics
     for name in ("Fig-RB_trajectory", "Fig-RB_trajectory-compare", "Fig-RB-energy-compare"):
-        assert (rb_run / "eval" / f"{name}.png").stat().st_size > 10_000, name
-    assert (rb_run / "eval" / "Fig-RB-training.png").is_file()
+        assert (run_dir / "eval" / f"{name}.png").stat().st_size > 10_000, name
+    assert (run_dir / "eval" / "Fig-RB-training.png").is_file()
 
 
 def test_observing_temperature_in_a_flow_without_one_is_refused(tmp_path):
