@@ -6,7 +6,8 @@ Reads every job of a ``python -m migration.train -m ...`` sweep (its ``.hydra/ov
 - ``summary.csv``: a row per job: its swept values and seed, ``status`` (``ok``, or ``failed``
   for a job with no metrics: one that failed, was refused, is still running or never started),
   on its held-out test set (:mod:`migration.splits`) the success, arrival time, E_propel of the
-  smart and the naive agent, energy ratio and angle correlations, and the frames and wall-clock in all and to the first validation that met the bar;
+  smart and the naive agent, energy ratio and angle correlations, and the frames and
+  wall-clock in all and to the first validation that met the bar;
 - ``summary_by_value.csv``: a row per swept value (the seeds pooled): the median and the
   interquartile mean (IQM) of the energy ratio over the seeds, each with a 95 % percentile
   bootstrap confidence interval (as rliable recommends for few runs), the mean success rate;
