@@ -12,8 +12,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
+from torch.nn.utils.rnn import pad_sequence
 
-from migration.agents.naive import naive_trajectory
+from migration.agents.naive import naive_trajectories
 from migration.envs import MigrationEnv
 from migration.flows import Flow
 
@@ -35,16 +36,38 @@ def angle_correlation(
     Args:
         u_propel, u_fluid: velocities ``[K, 2]``.
     """
-    ref = u_fluid.new_tensor([1.0, 0.0]) if reference is None else reference.to(u_fluid)
+    steps = torch.tensor([len(u_fluid)])
+    references = None if reference is None else reference[None]
+    return float(angle_correlations(u_propel[None], u_fluid[None], steps, references)[0])
 
-    def angle_from_reference(u: torch.Tensor) -> torch.Tensor:  # [K], in (-pi, pi]
-        cross = ref[0] * u[:, 1] - ref[1] * u[:, 0]
-        return torch.atan2(cross, u @ ref).double()
 
-    theta_p, theta_f = angle_from_reference(u_propel), angle_from_reference(u_fluid)
-    dp, df = theta_p - theta_p.mean(), theta_f - theta_f.mean()
-    denom = dp.square().mean().sqrt() * df.square().mean().sqrt()
-    return float((dp * df).mean() / denom) if denom > 0 else float("nan")
+def angle_correlations(
+    u_propel: torch.Tensor,
+    u_fluid: torch.Tensor,
+    steps: torch.Tensor,
+    references: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """:func:`angle_correlation` of M trajectories at once: velocities ``[M, K, 2]`` of which
+    the first ``steps[m]`` are trajectory m's, directions ``references`` ``[M, 2]`` (None: +x);
+    ``[M]`` float64, NaN where an angle series has no spread."""
+    if references is None:
+        references = u_fluid.new_tensor([1.0, 0.0]).expand(len(u_fluid), 2)
+    ref = references.to(u_fluid)[:, None]  # [M, 1, 2]
+    valid = _valid(steps, u_fluid.shape[1])  # [M, K] float64
+
+    def angle_from_reference(u: torch.Tensor) -> torch.Tensor:  # [M, K], in (-pi, pi]
+        cross = ref[..., 0] * u[..., 1] - ref[..., 1] * u[..., 0]
+        along = ref[..., 0] * u[..., 0] + ref[..., 1] * u[..., 1]
+        return torch.atan2(cross, along).double()
+
+    def deviation(theta: torch.Tensor) -> torch.Tensor:  # from the mean over the valid steps
+        mean = (theta * valid).sum(1, keepdim=True) / valid.sum(1, keepdim=True)
+        return (theta - mean) * valid
+
+    dp, df = deviation(angle_from_reference(u_propel)), deviation(angle_from_reference(u_fluid))
+    count = valid.sum(1)
+    denom = (dp.square().sum(1) / count).sqrt() * (df.square().sum(1) / count).sqrt()
+    return torch.where(denom > 0, (dp * df).sum(1) / count / denom, torch.nan)
 
 
 def circular_correlation(u_propel: torch.Tensor, u_fluid: torch.Tensor) -> float:
@@ -57,12 +80,30 @@ def circular_correlation(u_propel: torch.Tensor, u_fluid: torch.Tensor) -> float
     Args:
         u_propel, u_fluid: velocities ``[K, 2]``.
     """
-    a = torch.atan2(u_propel[:, 1], u_propel[:, 0]).double()
-    b = torch.atan2(u_fluid[:, 1], u_fluid[:, 0]).double()
-    sa = torch.sin(a - torch.atan2(a.sin().sum(), a.cos().sum()))
-    sb = torch.sin(b - torch.atan2(b.sin().sum(), b.cos().sum()))
-    denom = (sa.square().sum() * sb.square().sum()).sqrt()
-    return float((sa * sb).sum() / denom) if denom > 0 else float("nan")
+    steps = torch.tensor([len(u_fluid)])
+    return float(circular_correlations(u_propel[None], u_fluid[None], steps)[0])
+
+
+def circular_correlations(
+    u_propel: torch.Tensor, u_fluid: torch.Tensor, steps: torch.Tensor
+) -> torch.Tensor:
+    """:func:`circular_correlation` of M trajectories at once (shapes as
+    :func:`angle_correlations`); ``[M]`` float64."""
+    valid = _valid(steps, u_fluid.shape[1])  # [M, K]
+
+    def sine_deviation(u: torch.Tensor) -> torch.Tensor:  # sin(a - a_bar) on the valid steps
+        a = torch.atan2(u[..., 1], u[..., 0]).double()
+        mean = torch.atan2((a.sin() * valid).sum(1), (a.cos() * valid).sum(1))  # [M]
+        return torch.sin(a - mean[:, None]) * valid
+
+    sa, sb = sine_deviation(u_propel), sine_deviation(u_fluid)
+    denom = (sa.square().sum(1) * sb.square().sum(1)).sqrt()
+    return torch.where(denom > 0, (sa * sb).sum(1) / denom, torch.nan)
+
+
+def _valid(steps: torch.Tensor, length: int) -> torch.Tensor:
+    """``[M, length]`` float64: 1 on the first ``steps[m]`` steps of row m, else 0."""
+    return (torch.arange(length) < steps[:, None].cpu()).double()
 
 
 @dataclass
@@ -87,17 +128,14 @@ def evaluation_of(env: MigrationEnv, smart: list[Trajectory]) -> Evaluation:
     ``env``): their naive twins and the metrics over them."""
     if not all(ep["action_finite"] for ep in smart):
         raise FloatingPointError("the policy produced NaN or infinite actions; no metrics written")
-    naive = [
-        naive_trajectory(
-            env.flow,
-            ep["start"],
-            ep["goal"],
-            float(ep["time"][-1]),
-            env.task.dt,
-            ep["release_time"],
-        )
-        for ep in smart
-    ]
+    naive = naive_trajectories(
+        env.flow,
+        torch.stack([ep["start"] for ep in smart]),
+        torch.stack([ep["goal"] for ep in smart]),
+        [float(ep["time"][-1]) for ep in smart],
+        env.task.dt,
+        [ep["release_time"] for ep in smart],
+    )
     arrived = [i for i, ep in enumerate(smart) if ep["arrived"]]
 
     def final(trajectories: list[Trajectory], key: str) -> list[float]:
@@ -106,9 +144,14 @@ def evaluation_of(env: MigrationEnv, smart: list[Trajectory]) -> Evaluation:
     ratios = [
         s / n for s, n in zip(final(smart, "E_propel"), final(naive, "E_propel"), strict=True)
     ]
-    correlations = [  # angles from each episode's start-to-goal direction [2]
-        angle_correlation(ep["propel_velocity"], ep["fluid_velocity"], heading(ep)) for ep in smart
-    ]
+    # the episodes' velocities [M, K, 2] padded to the longest, and their steps [M]
+    u_propel = pad_sequence([ep["propel_velocity"] for ep in smart], batch_first=True)
+    u_fluid = pad_sequence([ep["fluid_velocity"] for ep in smart], batch_first=True)
+    steps = torch.tensor([len(ep["fluid_velocity"]) for ep in smart])
+    headings = torch.stack([heading(ep) for ep in smart])  # [M, 2]: the reference of eq. 9
+    correlations = angle_correlations(u_propel, u_fluid, steps, headings).tolist()
+    lab_frame = angle_correlations(u_propel, u_fluid, steps).tolist()
+    circular = circular_correlations(u_propel, u_fluid, steps).tolist()
     metrics = {
         "episodes": len(smart),
         "success_rate": len(arrived) / len(smart),
@@ -123,12 +166,8 @@ def evaluation_of(env: MigrationEnv, smart: list[Trajectory]) -> Evaluation:
         "E_total_naive": _mean(final(naive, "E_total")),
         "angle_correlation": _mean(correlations),
         "angle_correlation_median": _median(correlations),
-        "angle_correlation_lab_frame": _mean(
-            [angle_correlation(ep["propel_velocity"], ep["fluid_velocity"]) for ep in smart]
-        ),
-        "angle_correlation_circular": _mean(
-            [circular_correlation(ep["propel_velocity"], ep["fluid_velocity"]) for ep in smart]
-        ),
+        "angle_correlation_lab_frame": _mean(lab_frame),
+        "angle_correlation_circular": _mean(circular),
         "return": _mean([ep["return"] for ep in smart]),
         "outcomes": [ep["outcome"] for ep in smart],
         "release_times": [ep["release_time"] for ep in smart],

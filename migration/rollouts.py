@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from migration.agents.naive import trajectory_energies
+from migration.agents.naive import episodes_of, trajectory_energies
 from migration.agents.sac import SnapshotPolicy, policy_snapshot
 from migration.envs import ARRIVED, OUTCOME_NAMES, MigrationEnv
 from migration.metrics import Evaluation, Trajectory, add_pair_metrics, evaluation_of
@@ -26,33 +26,37 @@ def rollout_smart(env: MigrationEnv, actor) -> list[Trajectory]:
     """
     max_steps = math.ceil(env.task.t_max / env.task.dt - 1e-6)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        data = rollout_until_all_done(env, actor, max_steps)
-    episodes = []
-    for i in range(env.num_agents):  # a handful of evaluation episodes, for bookkeeping only
-        ep = data[i]
-        done = ep["next", "done"].squeeze(-1)
-        k = int(done.nonzero()[0]) + 1 if done.any() else done.numel()  # steps until first done
-        ep = ep[:k]
-        trajectory = trajectory_energies(
-            torch.cat([ep["time"][:1, 0], ep["next", "time"][:, 0]]),
-            torch.cat([ep["position"][:1], ep["next", "position"]]),
-            ep["next", "fluid_velocity"],
-            ep["next", "propel_velocity"],
-            env.task.dt,
-        )
-        outcome = int(ep["next", "outcome"][-1])
-        trajectory.update(
+        data = rollout_until_all_done(env, actor, max_steps)  # [N, K]
+    # plain tensors of all N episodes at once; each episode is then a slice of them
+    done = data["next", "done"].squeeze(-1)  # [N, K]
+    k = done.shape[1]
+    first_done = torch.where(done.any(1), done.long().argmax(1), k - 1)  # [N]
+    steps = (first_done + 1).tolist()  # of each episode, up to its first done
+    time = torch.cat([data["time"][:, :1, 0], data["next", "time"][..., 0]], 1)  # [N, K+1]
+    position = torch.cat([data["position"][:, :1], data["next", "position"]], 1)  # [N, K+1, 2]
+    u_fluid, u_propel = data["next", "fluid_velocity"], data["next", "propel_velocity"]
+    reward = data["next", "reward"][..., 0]  # [N, K]
+    outcome = data["next", "outcome"][torch.arange(len(done)), first_done, 0].tolist()  # [N]
+    finite = torch.isfinite(data["action"]).all(-1)  # [N, K]
+    offset, start, goal = (
+        data["flow_time_offset"][:, 0, 0],
+        data["position"][:, 0],
+        data["goal"][:, 0],
+    )
+    trajectories = trajectory_energies(time, position, u_fluid, u_propel, env.task.dt)
+    episodes = episodes_of(trajectories, steps)
+    for i, (episode, n) in enumerate(zip(episodes, steps, strict=True)):
+        episode.update(
             {
-                "return": float(ep["next", "reward"].sum()),
-                "outcome": OUTCOME_NAMES[outcome],
-                "arrived": outcome == ARRIVED,
-                "action_finite": bool(torch.isfinite(ep["action"]).all()),
-                "release_time": float(ep["flow_time_offset"][0, 0]),
-                "start": ep["position"][0],
-                "goal": ep["goal"][0],
+                "return": float(reward[i, :n].sum()),
+                "outcome": OUTCOME_NAMES[outcome[i]],
+                "arrived": outcome[i] == ARRIVED,
+                "action_finite": bool(finite[i, :n].all()),
+                "release_time": float(offset[i]),
+                "start": start[i],
+                "goal": goal[i],
             }
         )
-        episodes.append(trajectory)
     return episodes
 
 

@@ -30,13 +30,35 @@ def naive_trajectory(
         ``time`` ``[K+1]``, ``position`` ``[K+1, 2]``, ``fluid_velocity`` and
         ``propel_velocity`` ``[K, 2]``, cumulative ``E_propel`` and ``E_total`` ``[K+1]``.
     """
-    steps = max(1, round(total_time / dt))
-    time = torch.arange(steps + 1, dtype=start.dtype, device=start.device) * dt  # [K+1]
-    u_agent = (goal - start) / (steps * dt)  # [2]
-    position = start + time[:, None] * u_agent  # [K+1, 2]
-    u_fluid = flow.velocity(position[:-1], flow_time_offset + time[:-1])  # [K, 2]
-    u_propel = u_agent - u_fluid
-    return trajectory_energies(time, position, u_fluid, u_propel, dt)
+    (trajectory,) = naive_trajectories(
+        flow, start[None], goal[None], [total_time], dt, [flow_time_offset]
+    )
+    return trajectory
+
+
+def naive_trajectories(
+    flow: Flow,
+    starts: torch.Tensor,
+    goals: torch.Tensor,
+    total_times: list[float],
+    dt: float,
+    flow_time_offsets: list[float],
+) -> list[dict[str, torch.Tensor]]:
+    """:func:`naive_trajectory` of M naive agents, starts and goals ``[M, 2]``, with the flow
+    read once for all of them (the steps of each up to the longest, the rest not kept)."""
+    steps = [max(1, round(t / dt)) for t in total_times]  # K_m
+    longest = max(steps)
+    time = torch.arange(longest + 1, dtype=starts.dtype, device=starts.device) * dt  # [K+1]
+    count = torch.tensor(steps, dtype=starts.dtype, device=starts.device)  # [M]
+    u_agent = (goals - starts) / (count[:, None] * dt)  # [M, 2]
+    position = starts[:, None] + time[None, :, None] * u_agent[:, None]  # [M, K+1, 2]
+    offsets = torch.tensor(flow_time_offsets, dtype=starts.dtype, device=starts.device)
+    flow_time = offsets[:, None] + time[None, :-1]  # [M, K]
+    u_fluid = flow.velocity(position[:, :-1].reshape(-1, 2), flow_time.reshape(-1))
+    u_propel = u_agent[:, None] - u_fluid.reshape(len(steps), longest, 2)  # [M, K, 2]
+    u_fluid = u_fluid.reshape(len(steps), longest, 2)
+    time = time.expand(len(steps), longest + 1)
+    return episodes_of(trajectory_energies(time, position, u_fluid, u_propel, dt), steps)
 
 
 def trajectory_energies(
@@ -48,16 +70,28 @@ def trajectory_energies(
 ) -> dict[str, torch.Tensor]:
     """Add cumulative ``E_propel = int 1/2|u_propel|^2 dt`` and ``E_total = int 1/2|u_agent|^2 dt``.
 
-    ``u_fluid``, ``u_propel`` ``[K, 2]`` hold during step k; the energies ``[K+1]`` start at 0.
+    ``u_fluid``, ``u_propel`` ``[..., K, 2]`` hold during step k; the energies ``[..., K+1]``
+    start at 0 (leading dimensions: trajectories of equal length, or padded ones that are then
+    cut: :func:`episodes_of`).
     """
-    zero = u_propel.new_zeros(1)
-    e_propel = 0.5 * u_propel.square().sum(-1) * dt  # [K]
+    zero = u_propel.new_zeros(*u_propel.shape[:-2], 1)
+    e_propel = 0.5 * u_propel.square().sum(-1) * dt  # [..., K]
     e_total = 0.5 * (u_propel + u_fluid).square().sum(-1) * dt
     return {
         "time": time,
         "position": position,
         "fluid_velocity": u_fluid,
         "propel_velocity": u_propel,
-        "E_propel": torch.cat([zero, e_propel.cumsum(0)]),
-        "E_total": torch.cat([zero, e_total.cumsum(0)]),
+        "E_propel": torch.cat([zero, e_propel.cumsum(-1)], -1),
+        "E_total": torch.cat([zero, e_total.cumsum(-1)], -1),
     }
+
+
+def episodes_of(batch: dict[str, torch.Tensor], steps: list[int]) -> list[dict[str, torch.Tensor]]:
+    """The M trajectories of :func:`trajectory_energies` of padded ones ``[M, K(+1), ...]``,
+    each cut to its own ``steps[m]`` steps (views, not copies)."""
+    per_step = ("fluid_velocity", "propel_velocity")  # [M, K, 2]; the others [M, K+1, ...]
+    return [
+        {key: value[m, : k + (key not in per_step)] for key, value in batch.items()}
+        for m, k in enumerate(steps)
+    ]
