@@ -102,8 +102,14 @@ SUITES = (
         "train",
         "Time to the bar",
         "Seconds from launching `python -m migration.train` with the defaults to the first "
-        "evaluation whose policy meets the bar (`solved`), for seeds 0-4 one after the other, "
-        "with the frames, updates and metrics of that policy. A warm-up training of one batch "
+        "evaluation whose policy meets the bar (`solved`) on the validation set, for seeds 0-4 "
+        "one after the other, with the frames and updates of that policy, its `validation/...` "
+        "figures, and those of the final evaluation on the held-out test set (`test/...`, of "
+        "its episode from the paper's start `paper_start/...`, and of its releases over one "
+        "period `test_phases/...`; `meets_bar` 1 or 0), how many policies were screened "
+        "before it (`policies_screened`) and how many of its 20 nearest snapshots also met "
+        "the bar (`neighbours_meeting_bar`); `train/seeds_meeting_bar_on_test` has the number "
+        "of seeds as its limit (docs/evaluation.md). A warm-up training of one batch "
         "first puts the compiled update into the compile cache (`train/warmup_s`), as the "
         "first training of a config on a machine does for every later one; `--cold` leaves it "
         "out, so that the first seed pays the compile. Each seed's time is split into "
