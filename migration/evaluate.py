@@ -21,11 +21,13 @@ import argparse
 import hashlib
 import string
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import torch
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.core.override_parser.types import OverrideType
 from hydra.errors import HydraException
@@ -39,9 +41,16 @@ from migration.checkpoint import load_checkpoint
 from migration.checks import ConfigError, require
 from migration.envs import MigrationEnv
 from migration.logs import PHASES, read_episodes, read_evaluations
-from migration.metrics import Evaluation, energy_ratio, evaluation_of, is_solved, pairs_csv
+from migration.metrics import (
+    Evaluation,
+    add_pair_metrics,
+    energy_ratio,
+    evaluation_of,
+    is_solved,
+    pairs_csv,
+)
 from migration.persistence import stored_config
-from migration.rollouts import evaluate_actor, evaluate_pairs
+from migration.rollouts import evaluate_actor, evaluate_pairs, evaluate_policy
 from migration.run_folder import CHECKPOINTS, SOLVED, RunFolder, RunFolderBusy
 from migration.splits import TEST, TEST_PHASES, independent_releases, is_recorded
 
@@ -239,6 +248,42 @@ def write_evaluation(
         episodes = read_episodes(run.episodes_csv) if run.episodes_csv.is_file() else None
         case.figures(out, evaluation, episodes)
     return metrics
+
+
+# ------------------------------------------------------------------- a policy trained elsewhere
+def evaluate_callable(
+    run_or_config: str | Path | schema.TrainConfig,
+    policy: Callable[[np.ndarray], np.ndarray],
+    out: str | Path | None = None,
+) -> Evaluation:
+    """Score any ``obs -> action`` callable as our policies are scored: on the test set
+    (:func:`migration.build.make_test_envs`) of a run's task (its folder) or of a config (a
+    Gymnasium env's ``env.unwrapped.config``), against the naive agent, with the metrics of
+    ``eval/metrics.json`` (``evaluation.metrics``); with ``out``, also written into
+    ``out/metrics.json`` with the flow's figures.
+
+    ``policy`` gets the observations of all N test episodes at once, ``[N, D]`` float32, and
+    returns their actions ``[N, 2]`` in [-1, 1]; it is called until every episode has ended, and
+    an episode's steps after its end are not read."""
+    if isinstance(run_or_config, schema.TrainConfig):
+        cfg = run_or_config
+        schema.validate(cfg, training=False)  # the sets disjoint, as a run's stored config
+    else:
+        cfg = stored_config(RunFolder(run_or_config))
+    env = build.make_test_envs(cfg)[TEST]
+
+    def act(tensordict):  # copies both ways: the policy may keep or reuse its arrays
+        observation = tensordict["observation"].cpu().numpy().copy()  # [N, D]
+        action = np.asarray(policy(observation), dtype=np.float32).reshape(-1, 2)  # [N, 2]
+        tensordict["action"] = torch.tensor(action, device=env.device)
+        return tensordict
+
+    evaluation = evaluate_policy(env, act)
+    if cfg.eval.pairs > 0:
+        add_pair_metrics(evaluation)
+    if out is not None:  # no training episodes to draw: out/ holds no episodes.csv
+        write_evaluation(RunFolder(out), cfg, evaluation, Path(out), None, {"set": TEST})
+    return evaluation
 
 
 def main(argv: list[str] | None = None) -> None:
