@@ -49,10 +49,9 @@ from gymnasium.vector.utils import batch_space
 from migration import build, schema
 from migration.agents.sac import SACConfig
 from migration.cases import cases
-from migration.checks import require, require_finite
+from migration.checks import require
 from migration.envs import OUTCOME_NAMES, MigrationEnv
 from migration.envs.migration_env import STATE_KEYS
-from migration.splits import is_recorded
 
 # Flow fields that are not keyword arguments of their own: set them through ``flow={...}``.
 FLOW_ONLY = ("name", "seed", "device")
@@ -93,30 +92,8 @@ def task_config(
         solved=schema.SolvedConfig(**defaults.get("solved", {})),
         device=device,
     )
-    check_task(cfg)
+    schema.validate_task(cfg)
     return cfg
-
-
-def check_task(cfg: schema.TrainConfig) -> None:
-    """The checks of :func:`migration.schema.validate` that concern the environment: the flow,
-    the task, the temperature observed, the release times inside a recording."""
-    require_finite(cfg)
-    cfg.flow.check()
-    cfg.env.check(cfg.flow.domain)
-    require(
-        not cfg.env.observe_temperature or cfg.flow.has_temperature,
-        "env.observe_temperature",
-        True,
-        f"false: the {cfg.flow.name} flow has no temperature field",
-    )
-    if is_recorded(cfg):
-        latest = cfg.flow.time_span - cfg.env.t_max
-        require(
-            cfg.env.release_time_span <= latest,
-            "env.release_time_span",
-            cfg.env.release_time_span,
-            f"<= {latest:.6g}: the flow's {cfg.flow.time_span:.6g} time units less env.t_max",
-        )
 
 
 def resolved_config(

@@ -372,19 +372,11 @@ def validate(cfg: TrainConfig, training: bool = True) -> None:
     """Check every range of a train config; raise :class:`ConfigError` on the first. With
     ``training`` false (a run's stored config read to evaluate it), what only training needs of
     the machine, a C++ compiler for ``agent.compile``, is not asked for."""
-    require_finite(cfg)
     flows = flow_schemas()
     require(cfg.flow.name in flows, "flow", cfg.flow.name, f"one of {sorted(flows)}")
     require(cfg.agent.name in AGENTS, "agent", cfg.agent.name, f"one of {sorted(AGENTS)}")
-    cfg.flow.check()
+    validate_task(cfg)
     cfg.agent.check()
-    cfg.env.check(cfg.flow.domain)
-    require(
-        not cfg.env.observe_temperature or cfg.flow.has_temperature,
-        "env.observe_temperature",
-        True,
-        f"false: the {cfg.flow.name} flow has no temperature field",
-    )
     cfg.train.check()
     cfg.eval.check()
     require(
@@ -408,6 +400,29 @@ def validate(cfg: TrainConfig, training: bool = True) -> None:
     check_memory(cfg)
 
 
+def validate_task(cfg: TrainConfig) -> None:
+    """The checks of what the environment reads (every number finite, the flow, the task, the
+    temperature observed, the training releases inside a recording): all that a
+    :mod:`migration.gym_env` environment needs of a config."""
+    require_finite(cfg)
+    cfg.flow.check()
+    cfg.env.check(cfg.flow.domain)
+    require(
+        not cfg.env.observe_temperature or cfg.flow.has_temperature,
+        "env.observe_temperature",
+        True,
+        f"false: the {cfg.flow.name} flow has no temperature field",
+    )
+    if is_recorded(cfg):
+        latest = cfg.flow.time_span - cfg.env.t_max
+        require(
+            cfg.env.release_time_span <= latest,
+            "env.release_time_span",
+            cfg.env.release_time_span,
+            f"<= {latest:.6g}: the flow's {cfg.flow.time_span:.6g} time units less env.t_max",
+        )
+
+
 def check_episode_sets(cfg: TrainConfig) -> None:
     """Refuse validation and test sets (:mod:`migration.splits`) that would overlap each other or
     training, or hold copies of one deterministic episode counted as many."""
@@ -419,14 +434,6 @@ def check_episode_sets(cfg: TrainConfig) -> None:
         side,
         f"0 <= side <= {min(length, height):g} (the domain's smaller side)",
     )
-    if is_recorded(cfg):
-        latest = cfg.flow.time_span - cfg.env.t_max
-        require(
-            cfg.env.release_time_span <= latest,
-            "env.release_time_span",
-            cfg.env.release_time_span,
-            f"<= {latest:.6g}: the flow's {cfg.flow.time_span:.6g} time units less env.t_max",
-        )
     if has_pairs(cfg):
         require(
             cfg.eval.pairs > 0,
