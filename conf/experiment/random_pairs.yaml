@@ -9,8 +9,8 @@
 # seed), against the naive agent of each: eval/metrics.json, eval/pairs.csv and the figures.
 #
 # Stops on: a fixed budget, train.total_frames (train.stop_when_solved=false); best.pt, the best
-# mean return over the 20 validation pairs of the periodic evaluations (eval.validation_episodes, drawn
-# with eval.pairs_seed + 1, apart from the held-out ones), is the policy evaluated. The bar is
+# mean return over the 20 validation pairs of the periodic evaluations (eval.validation_episodes,
+# drawn with eval.pairs_seed + 1, apart from the held-out ones), is the policy evaluated. The bar is
 # reported, not stopped on: 90 % of the validation pairs arriving, at a median energy ratio of
 # 0.5 (some pairs lie along no current), in any direction of propulsion, within t_max.
 hydra:

@@ -7,8 +7,8 @@
 # The recording is produced on first use (python -m migration.record, about 20 minutes on this
 # 2-core CPU); run that first so that parallel jobs do not wait for it one behind the other.
 #
-# Stops on: a fixed budget, train.total_frames (train.stop_when_solved=false), then evaluates
-# best.pt over the 32 held-out release times, the best evaluation return (the paper's choice):
+# Stops on: a fixed budget, train.total_frames (train.stop_when_solved=false), then scores
+# best.pt, the best validation return (the paper's choice), on the test recording:
 # the comparison is of training curves and of the policies at equal budgets, and the case's
 # bar (half the releases arriving at a median energy ratio of 1/3) is reported, not stopped on.
 defaults:

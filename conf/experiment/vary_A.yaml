@@ -5,8 +5,9 @@
 #   python -m migration.train -m +experiment=vary_A
 #   python -m migration.summarize outputs/multirun/double_gyre/vary_A/<date>
 #
-# Stops on: a fixed budget, train.total_frames (train.stop_when_solved=false), then evaluates
-# best.pt, the policy of the best evaluation return (the paper's "best model"). An energy ratio
+# Stops on: a fixed budget, train.total_frames (train.stop_when_solved=false), then scores
+# best.pt, the policy of the best validation return (the paper's "best model"), on the test set
+# of its flow (docs/evaluation.md). An energy ratio
 # of 0.2 is not reachable in every flow: at A = 0.01 the fluid is nearly still and the naive
 # agent's straight line is close to the cheapest route; at A = 1 the current (up to 5.7, 0.57 a
 # step) carries the agent past the goal. Stopping at the bar would stop some jobs early and

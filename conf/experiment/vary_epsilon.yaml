@@ -4,11 +4,12 @@
 #   python -m migration.train -m +experiment=vary_epsilon
 #   python -m migration.summarize outputs/multirun/double_gyre/vary_epsilon/<date>
 #
-# Stops on: a fixed budget, train.total_frames (train.stop_when_solved=false), then evaluates
-# best.pt, the best evaluation return (the paper's "best model"), so that every eps trains
-# alike: at large eps the separatrix sweeps far beyond the domain and the default route may not
-# reach the 0.2 energy ratio. The bar (reported as frames and wall-clock to it, not stopped on)
-# is the default double-gyre one with arrival allowed up to t_max.
+# Stops on: a fixed budget, train.total_frames (train.stop_when_solved=false), then scores
+# best.pt, the best validation return (the paper's "best model"), on the test set; a fixed
+# budget, so that every eps trains alike: at large eps the separatrix sweeps far beyond the
+# domain and the default route may not reach the 0.2 energy ratio. The bar (reported as frames
+# and wall-clock to it, not stopped on) is the default double-gyre one with arrival allowed up
+# to t_max.
 hydra:
   sweep:
     dir: outputs/multirun/${flow.name}/vary_epsilon/${now:%Y-%m-%d_%H-%M-%S}

@@ -5,9 +5,9 @@
 #   python -m migration.train -m +experiment=vary_omega
 #   python -m migration.summarize outputs/multirun/double_gyre/vary_omega/<date>
 #
-# Stops on: a fixed budget, train.total_frames (train.stop_when_solved=false), then evaluates
-# best.pt, the best evaluation return (the paper's "best model"), so that every omega trains
-# alike; the bar (reported as frames and wall-clock to it, not stopped on) is the default
+# Stops on: a fixed budget, train.total_frames (train.stop_when_solved=false), then scores
+# best.pt, the best validation return (the paper's "best model"), on the test set; a fixed
+# budget, so that every omega trains alike; the bar (reported as frames and wall-clock to it, not stopped on) is the default
 # double-gyre one with arrival allowed up to t_max.
 hydra:
   sweep:
