@@ -8,8 +8,7 @@
 # Stops on: a fixed budget, train.total_frames (train.stop_when_solved=false), then scores
 # best.pt, the best validation return (the paper's "best model"), on the test set; a fixed
 # budget, so that every omega trains alike; the bar (reported as frames and wall-clock to it,
-# not stopped on) is the default
-# double-gyre one with arrival allowed up to t_max.
+# not stopped on) is the default double-gyre one with arrival allowed up to t_max.
 hydra:
   sweep:
     dir: outputs/multirun/${flow.name}/vary_omega/${now:%Y-%m-%d_%H-%M-%S}
