@@ -4,8 +4,9 @@
 # in the observation; three seeds each, 6 jobs:
 #   python -m migration.train -m +experiment=rb_temperature
 #   python -m migration.summarize outputs/multirun/rayleigh_benard/rb_temperature/<date>
-# The recording is produced on first use (python -m migration.record, about 20 minutes on this
-# 2-core CPU); run that first so that parallel jobs do not wait for it one behind the other.
+# The recordings are produced on first use (python -m migration.record, and flow.seed=1 for the
+# test set's; each about 20 minutes on this 2-core CPU); make them first so that parallel jobs
+# do not wait for them one behind the other.
 #
 # Stops on: a fixed budget, train.total_frames (train.stop_when_solved=false), then scores
 # best.pt, the best validation return (the paper's choice), on the test recording:
