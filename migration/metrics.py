@@ -53,7 +53,7 @@ def angle_correlations(
     if references is None:
         references = u_fluid.new_tensor([1.0, 0.0]).expand(len(u_fluid), 2)
     ref = references.to(u_fluid)[:, None]  # [M, 1, 2]
-    valid = _valid(steps, u_fluid.shape[1])  # [M, K] float64
+    valid = _valid(steps, u_fluid)  # [M, K]
 
     def angle_from_reference(u: torch.Tensor) -> torch.Tensor:  # [M, K], in (-pi, pi]
         cross = ref[..., 0] * u[..., 1] - ref[..., 1] * u[..., 0]
@@ -89,7 +89,7 @@ def circular_correlations(
 ) -> torch.Tensor:
     """:func:`circular_correlation` of M trajectories at once (shapes as
     :func:`angle_correlations`); ``[M]`` float64."""
-    valid = _valid(steps, u_fluid.shape[1])  # [M, K]
+    valid = _valid(steps, u_fluid)  # [M, K]
 
     def sine_deviation(u: torch.Tensor) -> torch.Tensor:  # sin(a - a_bar) on the valid steps
         a = torch.atan2(u[..., 1], u[..., 0]).double()
@@ -101,9 +101,11 @@ def circular_correlations(
     return torch.where(denom > 0, (sa * sb).sum(1) / denom, torch.nan)
 
 
-def _valid(steps: torch.Tensor, length: int) -> torch.Tensor:
-    """``[M, length]`` float64: 1 on the first ``steps[m]`` steps of row m, else 0."""
-    return (torch.arange(length) < steps[:, None].cpu()).double()
+def _valid(steps: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """``[M, K]`` float64 on the device of ``like`` (velocities ``[M, K, 2]``): 1 on the first
+    ``steps[m]`` steps of row m, else 0."""
+    k = torch.arange(like.shape[1], device=like.device)
+    return (k < steps.to(like.device)[:, None]).double()
 
 
 @dataclass
