@@ -1,4 +1,4 @@
-"""``python -m migration.bench {env,lbm,sac,train} [--json FILE] [--quick]``, and
+"""``python -m migration.bench {env,lbm,sac,train,peer} [--json FILE] [--quick]``, and
 ``python -m migration.bench report [--records DIR] [--out FILE]``."""
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ SUITES = {
     "lbm": "migration.bench.lbm",  # MLUPS of the Rayleigh-Benard LBM step vs the bandwidth bound
     "sac": "migration.bench.sac_update",  # SAC updates/s: widths, batches, threads, compile
     "train": "migration.bench.time_to_solved",  # wall-clock until the double gyre meets the bar
+    "peer": "migration.bench.peer",  # ours and Stable-Baselines3's SAC side by side to the bar
     "report": "migration.bench.report",  # docs/benchmarks.md from the suites' record files
 }
 

@@ -122,6 +122,15 @@ SUITES = (
         "seconds are the machine's.",
         "--seeds 0-4",
     ),
+    Suite(
+        "peer",
+        "Beside Stable-Baselines3",
+        "Our default training and Stable-Baselines3's SAC (its defaults, our 2 x 256 networks "
+        "and 10 000 random steps) side by side on `migration/DoubleGyre-v0`, a core and a thread "
+        "each: seconds from launch and agent-steps to the first policy to meet the bar on the "
+        "validation set, scored by our code; `ratio`: ours / SB3's, a bound if a side is null.",
+        "--budget 1500",
+    ),
 )
 
 
@@ -280,14 +289,10 @@ A suite prints its figures and, with `--json FILE`, writes them as a list of rec
 A figure means something beside the others of its table. The same code runs at other speeds
 on another machine and, on a shared one, from hour to hour; a compiled update rounds by the
 CPU's vector instructions, so even the updates to the bar are the machine's. Each suite
-measures the variants it compares in interleaved rounds, so that a neighbour's burst slows them
-alike; run the suites with nothing else running. To measure again and regenerate the page, from
-the repository root:
-
-```bash
-{commands}
-python -m migration.bench report
-```
+measures the variants it compares in interleaved rounds or side by side, so that a neighbour's
+burst slows them alike; run the suites with nothing else running. To measure again, run the
+command given above each table from the repository root (a suite not measured yet names its
+own), then `python -m migration.bench report`.
 """
 
 DECISIONS_INTRO = """\
@@ -307,8 +312,7 @@ def render(records_dir: Path) -> str:
     """The page, from the files in ``records_dir``; refuses a malformed one."""
     if not records_dir.is_dir():
         raise MalformedRecords(f"{records_dir} is not a folder of record files")
-    commands = "\n".join(suite.command for suite in SUITES)
-    lines = INTRO.replace("{commands}", commands).splitlines()
+    lines = INTRO.splitlines()
     lines.append("")
     for suite in SUITES:
         path = records_dir / f"{suite.name}.json"

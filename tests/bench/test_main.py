@@ -8,12 +8,12 @@ from migration.bench.__main__ import SUITES
 from migration.bench.report import render
 from tests.conftest import run_in_process
 
-MEASURING = ("env", "lbm", "sac", "train")
+MEASURING = ("env", "lbm", "sac", "train")  # peer needs an extra: tests/bench/test_peer.py
 RECORD_KEYS = {"name", "value", "unit", "limit", "ratio"}
 
 
 def test_every_suite_writes_a_list_of_records_in_its_quick_form(tmp_path):
-    assert sorted(SUITES) == sorted([*MEASURING, "report"])
+    assert sorted(SUITES) == sorted([*MEASURING, "peer", "report"])
     for suite in MEASURING:
         path = tmp_path / f"{suite}.json"
         result = run_in_process("migration.bench", suite, "--quick", "--json", str(path))
@@ -38,4 +38,4 @@ def test_every_suite_writes_a_list_of_records_in_its_quick_form(tmp_path):
     # what the suites write, the report reads: a table for each, none "not measured"
     page = render(tmp_path)
     assert page.count("| record | value | unit | limit | ratio |") == len(MEASURING)
-    assert "Not measured yet" not in page
+    assert page.count("Not measured yet") == 1  # the peer suite's, not run here
