@@ -346,8 +346,12 @@ def typed_config(raw: DictConfig) -> TrainConfig:
         raise ConfigError(_omegaconf_refusal(error)) from None
     stored_eval = raw.get("eval")
     if isinstance(stored_eval, DictConfig) and "episodes" in stored_eval:
-        # a run from before the validation and test sets: its evaluations were validation's
+        # a run from before the validation and test sets: its evaluations were validation's,
+        # and its test set is the one its flow's case defines now
         stored_eval["validation_episodes"] = stored_eval.pop("episodes")
+        case = cases().get(raw.flow.name)
+        for key, value in (case.defaults.get("eval", {}) if case else {}).items():
+            stored_eval.setdefault(key, value)
     require(raw.flow.name in flows, "flow", raw.flow.name, f"one of {sorted(flows)}")
     require(raw.agent.name in AGENTS, "agent", raw.agent.name, f"one of {sorted(AGENTS)}")
     base = TrainConfig(flow=flows[raw.flow.name](), agent=AGENTS[raw.agent.name]())

@@ -5,13 +5,14 @@ import json
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from migration import splits
 from migration.agents.sac import SACConfig
 from migration.flows.double_gyre import DoubleGyreConfig
 from migration.flows.rayleigh_benard import RecordedRayleighBenardConfig
 from migration.metrics import is_solved
-from migration.schema import SolvedConfig, TrainConfig, validate
+from migration.schema import SolvedConfig, TrainConfig, typed_config, validate
 from tests.conftest import TINY_TRAIN, reads_logged, run_in_process
 
 DOMAIN = (2.0, 1.0)
@@ -155,3 +156,11 @@ def test_no_test_episode_is_read_before_the_final_evaluation(tmp_path):
         metrics["selection"]
     )
     assert metrics["paper_start"]["episodes"] == 1 and metrics["test_phases"]["episodes"] == 32
+
+
+def test_a_rayleigh_benard_run_from_before_the_sets_gets_its_flows_test_set():
+    stored = {"flow": {"name": "rayleigh_benard"}, "agent": {"name": "sac"}}
+    stored["eval"] = {"episodes": 32}  # the one evaluation count of a run from before
+    cfg = typed_config(OmegaConf.create(stored))
+    assert cfg.eval.validation_episodes == 32
+    assert (cfg.eval.test_episodes, cfg.eval.test_flow_seed) == (20, 1)  # the case's
