@@ -6,8 +6,9 @@
 (or another) writes into ``<run dir>/eval-last`` instead, so no evaluation overwrites another.
 
 ``python -m migration.evaluate <run dir> flow.A=0.12`` evaluates the policy in a flow it was not
-trained in (any ``flow.*`` field but ``flow.name``; ``eval.*`` fields too, e.g. ``eval.pairs=100``)
-into ``<run dir>/eval-flow.A=0.12``; its metrics record ``evaluated_in`` and ``trained_flow``.
+trained in (any ``flow.*`` field but ``flow.name``; ``eval.*`` fields too, e.g. ``eval.pairs=100``,
+and how the kinematics are integrated, ``env.integrator`` and ``env.substeps``) into
+``<run dir>/eval-flow.A=0.12``; its metrics record ``evaluated_in`` and ``trained_flow``.
 
 A run with ``eval.pairs`` > 0 is evaluated over that many held-out origin-destination pairs
 (:func:`migration.rollouts.evaluate_pairs`): the metrics, ``pairs.csv`` (a row per pair) and
@@ -56,6 +57,8 @@ from migration.splits import TEST, TEST_PHASES, independent_releases, is_recorde
 
 # ------------------------------------------------------------------- evaluation in another flow
 EVALUATION_OVERRIDES = ("flow.", "eval.")  # what an evaluation may change of a run's config
+# ... and of env.*, how the kinematics are integrated (not the task: migration.envs.kinematics)
+INTEGRATION_OVERRIDES = ("env.integrator", "env.substeps")
 
 
 def parse_overrides(overrides: Sequence[str]) -> dict[str, Any]:
@@ -76,10 +79,12 @@ def parse_overrides(overrides: Sequence[str]) -> dict[str, Any]:
             "one value, as key=value (no +, ~ or sweeps)",
         )
         require(
-            key.startswith(EVALUATION_OVERRIDES) and key != "flow.name",
+            (key.startswith(EVALUATION_OVERRIDES) and key != "flow.name")
+            or key in INTEGRATION_OVERRIDES,
             key,
             override.value(),
-            "a flow.* (but flow.name) or eval.* field: the policy keeps its task and agent",
+            "a flow.* (but flow.name), eval.*, env.integrator or env.substeps field: the policy "
+            "keeps its task and agent",
         )
         changes[key] = override.value()
     return changes

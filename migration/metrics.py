@@ -137,6 +137,8 @@ def evaluation_of(env: MigrationEnv, smart: list[Trajectory]) -> Evaluation:
         [float(ep["time"][-1]) for ep in smart],
         env.task.dt,
         [ep["release_time"] for ep in smart],
+        env.task.integrator,
+        env.task.substeps,
     )
     arrived = [i for i, ep in enumerate(smart) if ep["arrived"]]
 

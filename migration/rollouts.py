@@ -43,7 +43,11 @@ def rollout_smart(env: MigrationEnv, actor) -> list[Trajectory]:
         data["position"][:, 0],
         data["goal"][:, 0],
     )
-    trajectories = trajectory_energies(time, position, u_fluid, u_propel, env.task.dt)
+    e_total = None  # the paper's step: the velocities at each step's start, held over dt
+    if env.task.integrator != "euler" or env.task.substeps > 1:  # as integrated along the path
+        e_total = data["next", "E_total"][..., 0] - data["E_total"][..., 0]  # [N, K]
+    dt = env.task.dt
+    trajectories = trajectory_energies(time, position, u_fluid, u_propel, dt, None, e_total)
     episodes = episodes_of(trajectories, steps)
     for i, (episode, n) in enumerate(zip(episodes, steps, strict=True)):
         episode.update(

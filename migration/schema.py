@@ -23,6 +23,7 @@ from migration.agents.sac import SACConfig
 from migration.cases import cases, register_flows
 from migration.checks import MAX_SEED, ConfigError, require, require_finite
 from migration.envs import TaskParams
+from migration.envs.kinematics import SCHEMES
 from migration.flows.lbm.rb_schema import check_device
 from migration.sizes import (
     collector_batch_bytes,
@@ -40,6 +41,7 @@ from migration.splits import has_pairs, is_recorded, max_test_episodes
 MAX_EPISODE_STEPS = 100_000  # t_max / dt: the steps of an evaluation episode, all held at once
 MAX_STEPS_PER_BATCH = 1_000_000  # batched env steps of one collector batch
 MAX_SNAPSHOTS = 10_000  # policies evaluated in one rollout (train.eval_snapshot_every)
+MAX_SUBSTEPS = 1000  # integration steps in one decision interval (env.substeps)
 
 
 # --------------------------------------------------------------------------------- task
@@ -121,6 +123,18 @@ class EnvConfig(TaskParams):
             f"{prefix}.release_time_span",
             self.release_time_span,
             ">= 0 (flow time units)",
+        )
+        require(
+            self.integrator in SCHEMES,
+            f"{prefix}.integrator",
+            self.integrator,
+            f"one of {sorted(SCHEMES)}",
+        )
+        require(
+            isinstance(self.substeps, int) and 1 <= self.substeps <= MAX_SUBSTEPS,
+            f"{prefix}.substeps",
+            self.substeps,
+            f"a whole number of steps in each env.dt, 1..{MAX_SUBSTEPS}",
         )
 
 

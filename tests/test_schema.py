@@ -188,6 +188,9 @@ TRAIN_BOUNDARIES = [
     # drawn origins and destinations are tested on held-out pairs
     Boundary("eval.pairs", 1, 0, {"env.start_box": [1.0, 0.0, 2.0, 1.0]}),
     Boundary("env.release_time_span", 0.0, below(0.0)),
+    Boundary("env.integrator", "rk4", "rk3"),
+    Boundary("env.substeps", 1, 0),
+    Boundary("env.substeps", 1000, 1001),
     # train, eval, solved: a bar an evaluation can meet, within its metric's range
     Boundary("solved.min_success_rate", above(0.0), 0.0),
     Boundary("solved.min_success_rate", 1.0, above(1.0)),

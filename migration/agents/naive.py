@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from migration.envs.kinematics import quadrature
 from migration.flows.base import Flow
 
 
@@ -19,7 +20,8 @@ def naive_trajectory(
 
     ``u_agent = (goal - start) / total_time`` is constant, so ``u_propel = u_agent - u_fluid``
     along the line; it is not bounded (the paper compares energies only). Sampled with the
-    environment's rule: K = round(total_time / dt) steps, velocities at the start of each step.
+    environment's rule: K = round(total_time / dt) steps, velocities at the start of each step
+    (the energies integrated as :func:`naive_trajectories` says).
 
     Args:
         start, goal: points ``[2]``.
@@ -43,9 +45,16 @@ def naive_trajectories(
     total_times: list[float],
     dt: float,
     flow_time_offsets: list[float],
+    integrator: str = "euler",
+    substeps: int = 1,
 ) -> list[dict[str, torch.Tensor]]:
     """:func:`naive_trajectory` of M naive agents, starts and goals ``[M, 2]``, with the flow
-    read once for all of them (the steps of each up to the longest, the rest not kept)."""
+    read once for all of them (the steps of each up to the longest, the rest not kept).
+
+    The path is a straight line, exact; ``E_propel`` is integrated over each step with the
+    nodes and weights of the smart agent's scheme (``integrator``, ``substeps``:
+    :func:`migration.envs.kinematics.quadrature`), so that both agents' energies are integrals
+    of the same accuracy; the default, the paper's step, reads the flow at each step's start."""
     steps = [max(1, round(t / dt)) for t in total_times]  # K_m
     longest = max(steps)
     time = torch.arange(longest + 1, dtype=starts.dtype, device=starts.device) * dt  # [K+1]
@@ -58,7 +67,17 @@ def naive_trajectories(
     u_propel = u_agent[:, None] - u_fluid.reshape(len(steps), longest, 2)  # [M, K, 2]
     u_fluid = u_fluid.reshape(len(steps), longest, 2)
     time = time.expand(len(steps), longest + 1)
-    return episodes_of(trajectory_energies(time, position, u_fluid, u_propel, dt), steps)
+    e_propel = None
+    if integrator != "euler" or substeps > 1:
+
+        def power(s: torch.Tensor) -> torch.Tensor:  # 1/2 |u_propel|^2 at own times s [M, K]
+            at = starts[:, None] + s[..., None] * u_agent[:, None]  # [M, K, 2]
+            u = flow.velocity(at.reshape(-1, 2), (offsets[:, None] + s).reshape(-1))
+            return 0.5 * (u_agent[:, None] - u.reshape(*s.shape, 2)).square().sum(-1)
+
+        e_propel = quadrature(power, time[:, :-1], dt, integrator, substeps)  # [M, K]
+    trajectories = trajectory_energies(time, position, u_fluid, u_propel, dt, e_propel)
+    return episodes_of(trajectories, steps)
 
 
 def trajectory_energies(
@@ -67,16 +86,21 @@ def trajectory_energies(
     u_fluid: torch.Tensor,
     u_propel: torch.Tensor,
     dt: float,
+    e_propel: torch.Tensor | None = None,
+    e_total: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """Add cumulative ``E_propel = int 1/2|u_propel|^2 dt`` and ``E_total = int 1/2|u_agent|^2 dt``.
 
-    ``u_fluid``, ``u_propel`` ``[..., K, 2]`` hold during step k; the energies ``[..., K+1]``
+    ``u_fluid``, ``u_propel`` ``[..., K, 2]`` at the start of step k; the energies ``[..., K+1]``
     start at 0 (leading dimensions: trajectories of equal length, or padded ones that are then
-    cut: :func:`episodes_of`).
+    cut: :func:`episodes_of`). Each step's energies ``e_propel``, ``e_total`` ``[..., K]`` where
+    given (integrated along the step), else the velocities at its start held over ``dt``.
     """
     zero = u_propel.new_zeros(*u_propel.shape[:-2], 1)
-    e_propel = 0.5 * u_propel.square().sum(-1) * dt  # [..., K]
-    e_total = 0.5 * (u_propel + u_fluid).square().sum(-1) * dt
+    if e_propel is None:
+        e_propel = 0.5 * u_propel.square().sum(-1) * dt  # [..., K]
+    if e_total is None:
+        e_total = 0.5 * (u_propel + u_fluid).square().sum(-1) * dt
     return {
         "time": time,
         "position": position,

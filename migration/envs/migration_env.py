@@ -1,6 +1,8 @@
 """A batch of N self-propelled agents migrating through a flow (paper Sec. II).
 
-Kinematics: ``u_agent = u_fluid + u_propel`` and ``x <- x + dt * u_agent`` (explicit Euler).
+Kinematics: ``dx/dt = u_agent = u_fluid + u_propel`` over each decision interval ``dt``, with
+``u_propel`` held: by default one explicit Euler step ``x <- x + dt * u_agent`` (the paper's),
+or ``substeps`` steps of a Runge-Kutta scheme (``integrator``; :mod:`migration.envs.kinematics`).
 Reward (paper eqs. 2-5): ``r = r_s + r_e + r_h`` with ``e_basic = e_max = 1/2 |u_propel|^2_max``.
 The environment knows nothing of training: it only turns actions into motion, energy and reward.
 """
@@ -16,6 +18,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from migration.envs.kinematics import integrate
 from migration.flows.base import Flow
 
 # Outcome codes of a finished episode, stored in the "outcome" entry (int64, shape [N, 1]).
@@ -65,6 +68,12 @@ class TaskParams:
     # `goal`). None keeps the fixed points and draws nothing more (the same random stream).
     start_box: tuple[float, float, float, float] | None = None
     goal_box: tuple[float, float, float, float] | None = None
+    # How the position follows dx/dt = u_fluid + u_propel over each decision interval dt (the
+    # policy still acts every dt): `substeps` steps of dt / substeps of the scheme `integrator`
+    # ("euler", "midpoint" or "rk4"; migration.envs.kinematics). The paper's explicit step is
+    # "euler" with 1 sub-step.
+    integrator: str = "euler"
+    substeps: int = 1
 
     @property
     def e_max(self) -> float:
@@ -337,12 +346,21 @@ class MigrationEnv(EnvBase):
         goal = state["goal"]  # [N, 2]
         u_fluid = self.flow.velocity(pos, (offset + t).squeeze(-1))  # [N, 2]
         u_propel = task.propel_max * action.clamp(-1.0, 1.0)  # [N, 2]
-        u_agent = u_fluid + u_propel
-        new_pos = pos + task.dt * u_agent  # dx/dt = u_agent, explicit Euler
+        new_pos, e_total, crossed = integrate(  # dx/dt = u_fluid + u_propel over dt
+            lambda x, flow_t: self.flow.velocity(x, flow_t.squeeze(-1)),
+            self.flow.inside,
+            pos,
+            offset + t,
+            u_propel,
+            task.dt,
+            task.integrator,
+            task.substeps,
+            u_fluid,
+        )
         new_t = t + task.dt
         e = 0.5 * u_propel.square().sum(-1, keepdim=True)  # [N, 1]
 
-        reward, outcome = self.reward(pos, new_pos, new_t, u_propel, u_fluid, goal)
+        reward, outcome = self.reward(pos, new_pos, new_t, u_propel, u_fluid, goal, crossed)
         terminated = (outcome == ARRIVED) | (outcome == LEFT_DOMAIN)
         truncated = outcome == TIMED_OUT
         self.flow.advance(task.dt)  # a live flow steps with the agents; others ignore it
@@ -354,7 +372,7 @@ class MigrationEnv(EnvBase):
             fluid_velocity=u_fluid,
             propel_velocity=u_propel,
             E_propel=state["E_propel"] + task.dt * e,
-            E_total=state["E_total"] + task.dt * 0.5 * u_agent.square().sum(-1, keepdim=True),
+            E_total=state["E_total"] + e_total,
             episode_return=state["episode_return"] + reward,
             released_at_start=state["released_at_start"],
             flow_time_offset=offset,
@@ -374,6 +392,7 @@ class MigrationEnv(EnvBase):
         u_propel: torch.Tensor,
         u_fluid: torch.Tensor,
         goal: torch.Tensor | None = None,
+        crossed: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Reward ``r = r_s + r_e + r_h`` (eqs. 2-5) and outcome of one step, both ``[N, 1]``.
 
@@ -382,6 +401,8 @@ class MigrationEnv(EnvBase):
             new_t: time after the step, ``[N, 1]``.
             u_propel, u_fluid: propulsion and fluid velocity during the step, ``[N, 2]``.
             goal: each agent's goal ``[N, 2]`` (default: the task's goal).
+            crossed: bool ``[N]``, the agent left the domain within the step (at a sub-step's
+                end, :func:`migration.envs.kinematics.integrate`), whatever ``new_pos`` is.
         """
         task = self.task
         e_basic = e_max = task.e_max
@@ -389,7 +410,8 @@ class MigrationEnv(EnvBase):
         goal = self.goal if goal is None else goal
         dist = (pos - goal).norm(dim=-1, keepdim=True)
         new_dist = (new_pos - goal).norm(dim=-1, keepdim=True)
-        left = ~self.flow.inside(new_pos).unsqueeze(-1)
+        outside = ~self.flow.inside(new_pos)
+        left = (outside if crossed is None else outside | crossed).unsqueeze(-1)
         arrived = ~left & (new_dist < task.arrival_radius)
         timed_out = ~left & ~arrived & (new_t >= task.t_max - 1e-3 * task.dt)
 
