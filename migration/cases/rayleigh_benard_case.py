@@ -3,9 +3,11 @@
 The flow is read from a recording of the lattice Boltzmann solver (Ra = 1e8, Pr = 0.71,
 Gamma = 2; :mod:`migration.flows.rayleigh_benard`), produced on first use. Units of what the agent
 sees: lengths in H; velocities and times, and with them everything in ``env``, in the unit that
-``flow.units`` names: by default the paper's lattice units at Mach 0.1 (a velocity unit of
-U / (10 sqrt 3), a time unit of 10 sqrt(3) free-fall times), ``flow.units=free_fall`` for
-free-fall units (docs/rayleigh_benard.md, "Units of the task").
+``flow.units`` names: by default lattice units of a solver at Mach 0.1, the reading that makes
+the paper's numbers consistent (the paper states none: a velocity unit of U / k = 10 sqrt(3) U
+= 17.3 U, so that 0.02 is 0.35 U, and a time unit of k = 1 / (10 sqrt 3) = 0.0577 free-fall
+times, with k = Mach / sqrt 3), ``flow.units=free_fall`` for free-fall units
+(docs/rayleigh_benard.md, "Units of the task").
 """
 
 from __future__ import annotations

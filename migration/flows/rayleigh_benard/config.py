@@ -46,12 +46,15 @@ class RecordedRayleighBenardConfig(RayleighBenardConfig):
     # agents sharing one flow (migration.flows.rayleigh_benard.live; meant for a GPU,
     # flow.device=cuda)
     mode: str = "recorded"
-    # The unit of the velocities and times the agent sees (env.propel_max, dt, t_max, ...):
-    # "lattice" reads them as the paper does, in lattice units of a solver run at lattice_mach
-    # (velocity unit k U with k = lattice_mach / sqrt(3), time unit H / (k U)); "free_fall" in
-    # free-fall units (k = 1). The recording itself is always stored in free-fall units.
+    # The unit of the velocities and times the agent sees (env.propel_max, dt, t_max, ...), which
+    # the paper does not state: "lattice" reads them as lattice units of a solver run at
+    # lattice_mach, k = lattice_mach / sqrt(3) (velocity unit U / k, time unit k H / U: at Mach
+    # 0.1, 17.3 U and 0.0577 free-fall times); "free_fall" in free-fall units (k = 1). The
+    # recording itself is always stored in free-fall units.
     units: str = "lattice"
-    lattice_mach: float = 0.1  # the authors' Mach number, for units=lattice
+    # for units=lattice: an assumption, not the paper's (it gives no Mach number); 0.1 is the
+    # value that makes the paper's numbers consistent (docs/rayleigh_benard.md)
+    lattice_mach: float = 0.1
 
     def check(self, prefix: str = "flow") -> None:
         """Raise :class:`ConfigError` naming the first field out of range."""

@@ -106,8 +106,8 @@ class RecordedFlow(Flow):
     -0.5 (top), and it is constant (zero gradient) towards the adiabatic sides.
 
     Units: with ``velocity_scale = k`` the flow the caller sees is ``u(x, t) = k u_ff(x, k t)``
-    and ``T(x, t) = T_ff(x, k t)``: velocities in a unit ``1/k`` of the free-fall velocity,
-    times in a unit ``1/k`` times the free-fall time. Lengths stay in ``H``.
+    and ``T(x, t) = T_ff(x, k t)``: velocities in a unit of ``U / k`` (``1/k`` times the
+    free-fall velocity), times in a unit of ``k`` free-fall times. Lengths stay in ``H``.
 
     Time range: ``t`` must lie in ``[0, duration]`` (caller units, ``duration =
     recording duration / k``); a time beyond either end by more than ``1e-4 duration`` (more
