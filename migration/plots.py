@@ -325,36 +325,65 @@ def figure_sweep_energy_ratio(
     combination of the keys is a category.
     """
     fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
+    panel = ("energy_ratio_median", "energy_ratio_iqm", "E_propel smart / naive")
+    _sweep_panel(ax, rows, groups, keys, values, *panel, "IQM over seeds, 95 % CI")
+    ax.axhline(1.0, color="tab:red", ls=":", label="naive agent")
+    ax.legend(fontsize=8)
+    return fig
+
+
+def figure_sweep_by_value(
+    rows: list[dict[str, Any]],
+    groups: list[dict[str, Any]],
+    keys: list[str],
+    values: list,
+    panels: list[tuple[str, str, str]],
+):
+    """One panel per ``(job column, group statistic, label)`` of ``panels`` against the swept
+    value, as :func:`figure_sweep_energy_ratio` draws the energy ratio (Fig-sweep-by-value:
+    the energy ratio, arrival time and success against the unit of ``rb_units``)."""
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(5 * len(panels), 4), squeeze=False, constrained_layout=True
+    )
+    for ax, panel, letter in zip(axes[0], panels, "abcdefgh", strict=False):
+        _sweep_panel(ax, rows, groups, keys, values, *panel, "over seeds, 95 % CI")
+        ax.set_title(f"({letter})")
+    axes[0, 0].legend(fontsize=8)
+    return fig
+
+
+def _sweep_panel(ax, rows, groups, keys, values, column, statistic, ylabel, label) -> None:
+    """Each job's ``column`` as a grey dot and the groups' ``statistic`` with its interval
+    (``<statistic>_ci_low``, ``_ci_high``) against the swept value (numbers, or categories:
+    :func:`figure_sweep_energy_ratio`); a red cross at zero where a group has no value."""
     labels = [", ".join(str(g[k]) for k in keys) or "all" for g in groups]
     numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
     x = np.array(values, dtype=float) if numeric else np.arange(len(groups), dtype=float)
     position = dict(zip(labels, x, strict=True))
     for row in rows:
-        label = ", ".join(str(row[k]) for k in keys) or "all"
-        if row["energy_ratio_median"] is not None and label in position:
-            ax.plot(position[label], row["energy_ratio_median"], "o", color="0.6", ms=4)
-    has = [g["energy_ratio_iqm"] is not None for g in groups]
-    iqm = np.array([g["energy_ratio_iqm"] for g, h in zip(groups, has, strict=True) if h])
-    low = np.array([g["energy_ratio_iqm_ci_low"] for g, h in zip(groups, has, strict=True) if h])
-    high = np.array([g["energy_ratio_iqm_ci_high"] for g, h in zip(groups, has, strict=True) if h])
-    if len(iqm):
-        xs = x[np.array(has)]
-        error = [iqm - low, high - iqm]
-        label = "IQM over seeds, 95 % CI"
-        ax.errorbar(xs, iqm, yerr=error, fmt="s-", color="tab:blue", capsize=4, label=label)
-    if not all(has):  # a value where no job arrived has no ratio: marked, not dropped
-        xs = x[~np.array(has)]
+        at = ", ".join(str(row[k]) for k in keys) or "all"
+        if row[column] is not None and at in position:
+            ax.plot(position[at], row[column], "o", color="0.6", ms=4)
+    has = np.array([g[statistic] is not None for g in groups], dtype=bool)
+    if has.any():
+        mid, low, high = (
+            np.array([g[f"{statistic}{end}"] for g, h in zip(groups, has, strict=True) if h])
+            for end in ("", "_ci_low", "_ci_high")
+        )
+        ax.errorbar(
+            x[has], mid, yerr=[mid - low, high - mid], fmt="s-", color="tab:blue", capsize=4,
+            label=label,
+        )  # fmt: skip
+    if not has.all():  # a value where no job arrived has no value: marked, not dropped
+        xs = x[~has]
         ax.plot(xs, np.zeros_like(xs), "x", color="tab:red", ms=9, mew=2, label="no job arrived")
-    ax.axhline(1.0, color="tab:red", ls=":", label="naive agent")
     ax.plot([], [], "o", color="0.6", ms=4, label="a seed")
     if numeric and len(x) and x.min() > 0 and x.max() >= 10 * x.min():
         ax.set_xscale("log")
     if not numeric:
         ax.set_xticks(x, labels, rotation=20)
     ax.set_xlabel(", ".join(keys) or "job")
-    ax.set_ylabel("E_propel smart / naive")
-    ax.legend(fontsize=8)
-    return fig
+    ax.set_ylabel(ylabel)
 
 
 def figure_sweep_training(curves: dict[str, list[dict[str, np.ndarray]]], window: int = 100):

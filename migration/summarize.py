@@ -17,7 +17,14 @@ Reads every job of a ``python -m migration.train -m ...`` sweep (its ``.hydra/ov
 - ``Fig-sweep-training.png``: the training returns of every job (100-episode means), coloured
   by the swept value (the paper's Fig-RB-training_withT for ``rb_temperature``);
 - ``Fig-sweep-energy-ratio.png``: the energy ratio against the swept value, each seed and the
-  IQM with its confidence interval.
+  IQM with its confidence interval;
+- ``Fig-sweep-by-value.png``: the energy ratio, the arrival time (in free-fall times where the
+  flow has a unit of its own, ``flow.units``: comparable across units) and the success against
+  the swept value (``rb_units``);
+- for a sweep of one key over two values (two arms, ``rb_temperature``),
+  ``summary_difference.csv`` and a section of ``summary.md``: the difference of the arms' means
+  over the seeds of the test success, the energy ratio and the training return at fixed frames,
+  each with a 95 % percentile bootstrap interval, and whether it excludes zero.
 
 The jobs expected are those Hydra's basic sweeper makes of ``multirun.yaml`` (the sweeper's
 params and the command line), in folders ``<multirun dir>/<job number>`` (``hydra.sweep.subdir``
@@ -35,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -52,6 +60,7 @@ from hydra.errors import HydraException
 from tqdm import tqdm
 
 from migration.atomic import write_text_atomic
+from migration.cases import cases
 from migration.checks import DamagedFileError, one_line
 from migration.logs import read_episodes, read_evaluations
 from migration.persistence import stored_config
@@ -300,10 +309,34 @@ def bootstrap_ci(
     """Percentile bootstrap confidence interval (:data:`CONFIDENCE`) of ``statistic`` over
     ``values`` ``[n]``: ``samples`` resamples with replacement, from a generator seeded with
     ``seed`` (the same interval every time)."""
-    values = np.asarray(values, dtype=float)
     rng = np.random.default_rng(seed)
-    resampled = values[rng.integers(0, len(values), size=(samples, len(values)))]  # [B, n]
-    stats = statistic(resampled, axis=-1)  # [B]
+    return _percentiles(statistic(_resampled(values, samples, rng), axis=-1))
+
+
+def bootstrap_difference_ci(
+    first: np.ndarray,
+    second: np.ndarray,
+    statistic=np.mean,
+    samples: int = BOOTSTRAP_SAMPLES,
+    seed: int = 0,
+) -> tuple[float, float]:
+    """Percentile bootstrap confidence interval (:data:`CONFIDENCE`) of ``statistic(second) -
+    statistic(first)``, two independent groups (the seeds of two arms) each resampled with
+    replacement within itself, from one generator seeded with ``seed``."""
+    rng = np.random.default_rng(seed)
+    a = statistic(_resampled(first, samples, rng), axis=-1)  # [B]
+    b = statistic(_resampled(second, samples, rng), axis=-1)
+    return _percentiles(b - a)
+
+
+def _resampled(values: np.ndarray, samples: int, rng: np.random.Generator) -> np.ndarray:
+    """``samples`` resamples ``[B, n]`` of ``values`` ``[n]``, with replacement."""
+    values = np.asarray(values, dtype=float)
+    return values[rng.integers(0, len(values), size=(samples, len(values)))]
+
+
+def _percentiles(stats: np.ndarray) -> tuple[float, float]:
+    """The central :data:`CONFIDENCE` interval of bootstrap statistics ``[B]``."""
     tail = 100 * (1 - CONFIDENCE) / 2
     low, high = np.percentile(stats, [tail, 100 - tail])
     return float(low), float(high)
@@ -323,12 +356,31 @@ def job_row(job: Job, swept: list[str]) -> dict[str, Any]:
         "status": "ok" if job.ok else "failed",
         **{key: job.overrides.get(key, "") for key in swept},
         **{key: metrics.get(key) for key in METRIC_COLUMNS},
+        "arrival_time_median_free_fall": free_fall_time(
+            metrics, metrics.get("arrival_time_median")
+        ),
         "frames": last.get("frames"),
         "wall_time": last.get("wall_time"),
         "frames_to_solved": solved and solved.get("frames"),
         "wall_time_to_solved": solved and solved.get("wall_time"),
         "note": job.note,
     }
+
+
+def free_fall_time(metrics: dict[str, Any], time: float | None) -> float | None:
+    """``time`` (the agent's unit) in the flow's own time unit, where the job's flow (its
+    ``metrics["flow"]``) reads the agent's in another (``velocity_scale``, ``flow.units`` of
+    the recorded convection: a time unit of ``k`` free-fall times); None elsewhere."""
+    flow = metrics.get("flow")
+    case = cases().get(flow.get("name")) if isinstance(flow, dict) else None
+    if time is None or case is None or not hasattr(case.schema, "velocity_scale"):
+        return None
+    names = {f.name for f in dataclasses.fields(case.schema)}
+    try:
+        scale = case.schema(**{k: v for k, v in flow.items() if k in names}).velocity_scale
+    except (TypeError, ValueError):
+        return None
+    return float(time * scale)
 
 
 def value_of(text: str) -> Any:
@@ -376,21 +428,136 @@ def group_rows(rows: list[dict[str, Any]], keys: list[str]) -> list[dict[str, An
 
     aggregated = []
     for values, members in sorted(groups.items(), key=order):
-        ratios = np.array(
-            [r["energy_ratio_median"] for r in members if r["energy_ratio_median"] is not None]
-        )
-        success = [r["success_rate"] for r in members if r["status"] == "ok"]
         row = {**dict(zip(keys, values, strict=True)), "jobs": len(members)}
         row["failed"] = sum(r["status"] == "failed" for r in members)
-        row["success_rate_mean"] = float(np.mean(success)) if success else None
-        row["with_energy_ratio"] = len(ratios)
-        for name, statistic in (("median", np.median), ("iqm", iqm)):
-            has = len(ratios) > 0
-            row[f"energy_ratio_{name}"] = float(statistic(ratios)) if has else None
-            low, high = bootstrap_ci(ratios, statistic) if has else (None, None)
-            row[f"energy_ratio_{name}_ci_low"], row[f"energy_ratio_{name}_ci_high"] = low, high
+        ok = [r for r in members if r["status"] == "ok"]
+        row["with_energy_ratio"] = sum(r["energy_ratio_median"] is not None for r in ok)
+        for prefix, column, statistics in GROUP_STATISTICS:
+            present = np.array([r[column] for r in ok if r[column] is not None], dtype=float)
+            for name, statistic in statistics:
+                has = len(present) > 0
+                row[f"{prefix}_{name}"] = float(statistic(present)) if has else None
+                low, high = bootstrap_ci(present, statistic) if has else (None, None)
+                row[f"{prefix}_{name}_ci_low"], row[f"{prefix}_{name}_ci_high"] = low, high
         aggregated.append(row)
     return aggregated
+
+
+# The statistics over the seeds of a swept value: (column prefix, job column, statistics); each
+# with its bootstrap interval. The energy ratio and arrival time are each job's median over its
+# test releases, of those that arrived.
+GROUP_STATISTICS = (
+    ("success_rate", "success_rate", (("mean", np.mean),)),
+    ("energy_ratio", "energy_ratio_median", (("median", np.median), ("iqm", iqm))),
+    ("arrival_time", "arrival_time_median", (("iqm", iqm),)),
+    ("arrival_time_free_fall", "arrival_time_median_free_fall", (("iqm", iqm),)),
+)
+
+
+RETURN_WINDOW = 100  # episodes in the training return at a frame, as Fig-sweep-training's mean
+RETURN_FRACTIONS = (0.25, 0.5, 1.0)  # the fixed frames: of the shortest job's training
+
+
+def arm_differences(jobs: list[Job], rows: list[dict[str, Any]], keys: list[str]) -> list[dict]:
+    """For a sweep of one key over two values (two arms), a row per metric: each arm's mean
+    over its seeds, the difference (second arm less first, in sorted order) and its percentile
+    bootstrap interval (:func:`bootstrap_difference_ci`); none for any other sweep.
+
+    The metrics: the test success, the energy ratio (each job's median; jobs where none
+    arrived left out), and the training return (the mean of the last :data:`RETURN_WINDOW`
+    episodes released at the task's start, all episodes where none was) at fixed frames, the
+    :data:`RETURN_FRACTIONS` of the frames the shortest job trained for."""
+    if len(keys) != 1:
+        return []
+    key = keys[0]
+    arms = sorted({r[key] for r in rows if r[key] != ""}, key=lambda v: _sortable(value_of(v)))
+    if len(arms) != 2:
+        return []
+    done = [(r, job) for r, job in zip(rows, jobs, strict=True) if job.ok]
+    metrics = {"success_rate": {}, "energy_ratio_median": {}}
+    for row, _ in done:
+        for column, values in metrics.items():
+            if row[column] is not None:
+                values.setdefault(row[key], []).append(row[column])
+    episodes = {}
+    for row, job in done:
+        episodes_csv = RunFolder(job.folder).episodes_csv
+        if episodes_csv.is_file():
+            try:
+                episodes[job.number] = (row[key], read_episodes(episodes_csv))
+            except DamagedFileError as error:
+                warn(job, "no training return", error)
+    trained = [int(e["frame"][-1]) for _, e in episodes.values() if len(e["frame"])]
+    for fraction in RETURN_FRACTIONS if trained else ():
+        frame = int(fraction * min(trained))
+        values = metrics.setdefault(f"return_at_{frame}_frames", {})
+        for arm, e in episodes.values():
+            value = training_return(e, frame)
+            if value is not None:
+                values.setdefault(arm, []).append(value)
+    table = []
+    for metric, values in metrics.items():
+        first, second = (np.array(values.get(arm, []), dtype=float) for arm in arms)
+        has = len(first) > 0 and len(second) > 0
+        low, high = bootstrap_difference_ci(first, second) if has else (None, None)
+        table.append(
+            {
+                "metric": metric,
+                "first": f"{key}={arms[0]}",
+                "first_mean": float(first.mean()) if len(first) else None,
+                "first_seeds": len(first),
+                "second": f"{key}={arms[1]}",
+                "second_mean": float(second.mean()) if len(second) else None,
+                "second_seeds": len(second),
+                "difference": float(second.mean() - first.mean()) if has else None,
+                "ci_low": low,
+                "ci_high": high,
+                "excludes_zero": None if not has else bool(low > 0 or high < 0),
+            }
+        )
+    return table
+
+
+def training_return(episodes: dict[str, np.ndarray], frame: int) -> float | None:
+    """The mean return of the last :data:`RETURN_WINDOW` episodes that ended by ``frame``, of
+    those released at the task's start (all episodes where none was); None if none had."""
+    chosen = episodes["released_at_start"]
+    chosen = chosen if chosen.any() else np.ones_like(chosen)
+    returns = episodes["return"][chosen & (episodes["frame"] <= frame)]
+    return float(returns[-RETURN_WINDOW:].mean()) if len(returns) else None
+
+
+def difference_statements(table: list[dict[str, Any]]) -> str:
+    """A line per metric of :func:`arm_differences`: the difference, its interval, whether it
+    excludes zero."""
+    lines = []
+    for row in table:
+        if row["difference"] is None:
+            lines.append(f"- {row['metric']}: not measured in both arms")
+            continue
+        verdict = "excludes zero" if row["excludes_zero"] else "includes zero: no difference"
+        lines.append(
+            f"- {row['metric']}: {row['second']} less {row['first']} = {row['difference']:+.4g}, "
+            f"{int(100 * CONFIDENCE)} % interval [{row['ci_low']:.4g}, {row['ci_high']:.4g}] "
+            f"({verdict}; {row['first_seeds']} and {row['second_seeds']} seeds)"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def by_value_panels(rows: list[dict[str, Any]]) -> list[tuple[str, str, str]]:
+    """The panels of Fig-sweep-by-value: ``(job column, group statistic, label)`` of the energy
+    ratio, the arrival time (in free-fall times where every finished job has it) and the
+    success."""
+    ok = [r for r in rows if r["status"] == "ok"]
+    if ok and all(r["arrival_time_median_free_fall"] is not None for r in ok):
+        arrival = ("arrival_time_median_free_fall", "arrival_time_free_fall_iqm", "free-fall times")
+    else:
+        arrival = ("arrival_time_median", "arrival_time_iqm", "the flow's time unit")
+    return [
+        ("energy_ratio_median", "energy_ratio_iqm", "E_propel smart / naive"),
+        (arrival[0], arrival[1], f"arrival time ({arrival[2]})"),
+        ("success_rate", "success_rate_mean", "success rate"),
+    ]
 
 
 def _sortable(value: Any) -> tuple:
@@ -485,6 +652,17 @@ def summarize(sweep_dir: str | Path, figures: bool = True) -> list[Path]:
         f"{int(100 * CONFIDENCE)} % percentile bootstrap intervals of {BOOTSTRAP_SAMPLES} "
         f"resamples)\n\n{markdown_table(groups)}"
     )
+    differences = arm_differences(jobs, rows, keys)
+    if differences:
+        written.append(
+            write_text_atomic(sweep_dir / "summary_difference.csv", csv_text(differences))
+        )
+        markdown += (
+            f"\n## Difference between the arms (means over the seeds; "
+            f"{int(100 * CONFIDENCE)} % percentile bootstrap intervals of {BOOTSTRAP_SAMPLES} "
+            f"resamples, each arm resampled within itself)\n\n"
+            f"{difference_statements(differences)}\n{markdown_table(differences)}"
+        )
     written.append(write_text_atomic(sweep_dir / "summary.md", markdown))
     if figures and any(job.ok for job in jobs):
         from migration import plots
@@ -495,6 +673,9 @@ def summarize(sweep_dir: str | Path, figures: bool = True) -> list[Path]:
             ),
             "Fig-sweep-energy-ratio": plots.figure_sweep_energy_ratio(
                 rows, groups, keys, numeric_values(groups, keys)
+            ),
+            "Fig-sweep-by-value": plots.figure_sweep_by_value(
+                rows, groups, keys, numeric_values(groups, keys), by_value_panels(rows)
             ),
         }
         curves = training_curves(jobs, rows, keys)

@@ -22,7 +22,11 @@ EXPERIMENTS = {
     "vary_epsilon": {"flow.eps": "0.025,0.1,0.25,0.5,1.0,2.5", "seed": "0,1,2"},
     "vary_omega": {"flow.omega": None, "seed": "0,1,2"},
     "random_pairs": {"seed": "0,1,2"},
-    "rb_temperature": {"env.observe_temperature": "false,true", "seed": "0,1,2"},
+    "rb_temperature": {"env.observe_temperature": "false,true", "seed": "0,1,2,3,4,5,6,7"},
+    "rb_units": {
+        "+rb_unit": "lattice_mach_0075,lattice_mach_0100,lattice_mach_0125,free_fall",
+        "seed": "0,1,2",
+    },
 }
 
 
@@ -48,8 +52,22 @@ def test_each_experiment_composes_a_valid_sweep_on_a_fixed_budget(name):
     if name == "random_pairs":
         assert (cfg.env.start_box, cfg.env.goal_box) == ([1.0, 0.0, 2.0, 1.0], [0.0, 0.0, 1.0, 1.0])
         assert cfg.env.observe_goal and cfg.eval.pairs == 100
-    if name == "rb_temperature":
+    if name.startswith("rb_"):
         assert cfg.flow.name == "rayleigh_benard"
+
+
+def test_every_unit_of_rb_units_is_a_valid_task_that_fits_its_recording():
+    params = composed(["+experiment=rb_units"], hydra=True).hydra.sweeper.params
+    scales = {}
+    for unit in params["+rb_unit"].split(","):
+        cfg = schema.typed_config(composed(["+experiment=rb_units", f"+rb_unit={unit}"]))
+        schema.validate(cfg)  # the releases, validation block and test releases fit
+        assert cfg.env.propel_max == 0.02 and cfg.flow.units in ("lattice", "free_fall")
+        scales[unit] = cfg.flow.velocity_scale
+    mach = {"lattice_mach_0075": 0.075, "lattice_mach_0100": 0.1, "lattice_mach_0125": 0.125}
+    for unit, value in mach.items():
+        assert scales[unit] == pytest.approx(value / 3**0.5)
+    assert scales["free_fall"] == 1.0
 
 
 # ----------------------------------------------------------------------- threads per job

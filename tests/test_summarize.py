@@ -111,8 +111,54 @@ def test_a_summary_lists_every_job_and_the_failed_ones_as_failed(sweep_with_fail
 def test_the_command_writes_the_tables_into_the_sweep_folder(sweep_with_failures, capsys):
     main([str(sweep_with_failures), "--no-figures"])
     printed = capsys.readouterr().out.split()
-    names = ("summary.csv", "summary_by_value.csv", "summary.md")
+    # one key over two values: two arms, compared (none of A = 0.12 finished)
+    names = ("summary.csv", "summary_by_value.csv", "summary_difference.csv", "summary.md")
     assert printed == [str(sweep_with_failures / name) for name in names]
+
+
+def write_episodes(job_folder, returns):
+    """An episodes.csv of episodes released at the start, ending 100 frames apart."""
+    lines = ["frame,return,outcome,released_at_start"]
+    lines += [f"{100 * (i + 1)},{r},arrived,1" for i, r in enumerate(returns)]
+    (job_folder / "episodes.csv").write_text("\n".join(lines) + "\n")
+
+
+def test_two_arms_are_compared_with_a_bootstrap_interval_of_the_difference(tmp_path):
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    params = {"env.observe_temperature": "false,true", "seed": "0,1,2,3,4,5,6,7"}
+    (sweep / "multirun.yaml").write_text(yaml.safe_dump({"hydra": {"sweeper": {"params": params}}}))
+    rng = np.random.default_rng(0)
+    for job in range(16):
+        arm, seed = divmod(job, 8)
+        observed = ["false", "true"][arm]
+        result = {**metrics(0.3 - 0.1 * arm + 0.01 * rng.standard_normal()), "success_rate": 1.0}
+        write_job(sweep, job, [f"env.observe_temperature={observed}", f"seed={seed}"], result)
+        # the returns climb alike in both arms: no difference at any frame
+        write_episodes(sweep / str(job), np.linspace(-5, 20, 400) + rng.standard_normal(400))
+    summarize(sweep, figures=False)
+    rows = {r["metric"]: r for r in read_csv(sweep / "summary_difference.csv")}
+    assert list(rows) == [
+        "success_rate", "energy_ratio_median",
+        "return_at_10000_frames", "return_at_20000_frames", "return_at_40000_frames",
+    ]  # fmt: skip
+    ratio = rows["energy_ratio_median"]
+    assert (ratio["first"], ratio["second"]) == (
+        "env.observe_temperature=false",
+        "env.observe_temperature=true",
+    )
+    assert (ratio["first_seeds"], ratio["second_seeds"]) == ("8", "8")
+    assert float(ratio["difference"]) == pytest.approx(-0.1, abs=0.01)
+    assert float(ratio["ci_low"]) < float(ratio["difference"]) < float(ratio["ci_high"]) < 0
+    assert ratio["excludes_zero"] == "True"
+    assert float(rows["success_rate"]["difference"]) == 0.0
+    late = rows["return_at_40000_frames"]
+    last_hundred = np.linspace(-5, 20, 400)[-100:].mean()  # the mean of the last 100 episodes
+    assert float(late["first_mean"]) == pytest.approx(last_hundred, abs=0.5)
+    assert late["excludes_zero"] == "False"
+    markdown = (sweep / "summary.md").read_text()
+    assert "## Difference between the arms" in markdown
+    assert "energy_ratio_median: env.observe_temperature=true less" in markdown
 
 
 def test_a_folder_without_a_sweep_is_refused(tmp_path):
@@ -227,3 +273,20 @@ def test_a_job_whose_run_cannot_be_read_back_is_left_out_of_the_figures(tmp_path
     warnings = [line for line in capsys.readouterr().err.splitlines() if "warning: job" in line]
     assert any(w.startswith("warning: job 0: no trajectory panel") for w in warnings)
     assert any("job 1: no training curve" in w and "episodes.csv" in w for w in warnings)
+
+
+def test_arrival_times_of_each_unit_are_compared_in_free_fall_times(tmp_path):
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    units = {"lattice_mach_0100": ("lattice", 0.1, 70.0), "free_fall": ("free_fall", 0.1, 4.0)}
+    for job, (name, (unit, mach, arrival)) in enumerate(units.items()):
+        flow = {"name": "rayleigh_benard", "units": unit, "lattice_mach": mach}
+        result = {**metrics(0.3), "arrival_time_median": arrival, "flow": flow}
+        write_job(sweep, job, [f"+rb_unit={name}", "seed=0"], result)
+    written = summarize(sweep, figures=True)
+    assert sweep / "Fig-sweep-by-value.png" in written
+    rows = read_csv(sweep / "summary.csv")
+    free_fall = [float(r["arrival_time_median_free_fall"]) for r in rows]
+    assert free_fall == pytest.approx([70.0 * 0.1 / 3**0.5, 4.0])
+    groups = {g["rb_unit"]: g for g in read_csv(sweep / "summary_by_value.csv")}
+    assert float(groups["free_fall"]["arrival_time_free_fall_iqm"]) == pytest.approx(4.0)

@@ -1,9 +1,12 @@
 # @package _global_
 # Temperature as an observation in the recorded Rayleigh-Benard flow (Sec. IV,
 # Fig-RB-training_withT): the paper's task with and without the fluid temperature at the agent
-# in the observation; three seeds each, 6 jobs:
+# in the observation; eight seeds each, 16 jobs (three could not tell a difference either way):
 #   python -m migration.train -m +experiment=rb_temperature
 #   python -m migration.summarize outputs/multirun/rayleigh_benard/rb_temperature/<date>
+# The summary compares the two arms (summary_difference.csv, in summary.md): the difference of
+# the means over the seeds of the test success, the energy ratio and the training return at
+# fixed frames, each with its 95 % bootstrap interval.
 # The recordings are produced on first use (python -m migration.record, and flow.seed=1 for the
 # test set's; each about 20 minutes on this 2-core CPU); make them first so that parallel jobs
 # do not wait for them one behind the other.
@@ -21,7 +24,7 @@ hydra:
   sweeper:
     params:
       env.observe_temperature: false,true
-      seed: 0,1,2
+      seed: 0,1,2,3,4,5,6,7
 
 train:
   total_frames: 1000000
