@@ -69,7 +69,8 @@ def make_set_env(
     cfg: schema.TrainConfig, flow: Flow, episodes: splits.EpisodeSet, copies: int = 1
 ) -> MigrationEnv:
     """One agent per episode of ``episodes`` (repeated ``copies`` times), with no exploring
-    starts: each released at its own start, goal and flow time."""
+    starts: each released at its own start, goal and flow time, in a replica of ``flow``
+    (:meth:`Flow.replica`: a live flow's evaluation rides a solver of its own)."""
     task = task_params(cfg.env, random_start_fraction=0.0, release_time_span=0.0)
     count = len(episodes)
     pairs = None
@@ -81,7 +82,7 @@ def make_set_env(
             goals.expand(count, 2).repeat(copies, 1),
         )
     return MigrationEnv(
-        flow,
+        flow.replica(),
         task,
         num_agents=count * copies,
         device=cfg.device,

@@ -101,7 +101,9 @@ class MigrationEnv(EnvBase):
     - ``goal`` ``[N, 2]``: each agent's destination (``task.goal``, or its draw from
       ``task.goal_box`` at its release).
     - ``flow_time_offset`` ``[N, 1]``: the flow is read at ``flow_time_offset + time``; drawn at
-      each release from ``U[0, task.release_time_span)``, or the fixed ``release_offsets``.
+      each release from ``U[0, task.release_time_span)`` after the flow's clock (``Flow.clock``:
+      0 but for a live flow, whose agents ride it as it goes on), or the fixed
+      ``release_offsets``.
     - ``outcome`` int64 ``[N, 1]``: RUNNING, ARRIVED, LEFT_DOMAIN or TIMED_OUT.
     - ``action`` ``[N, 2]`` in [-1, 1]: ``u_propel = propel_max * action``.
     - ``reward`` ``[N, 1]``; ``terminated`` (arrived or left), ``truncated`` (t >= t_max), ``done``.
@@ -220,13 +222,14 @@ class MigrationEnv(EnvBase):
         pos = torch.where(at_start, start, draw[:, 1:3] * self.domain)
         latest = self.task.random_start_time * self.task.t_max
         t = torch.where(at_start, 0.0, draw[:, 3:] * latest)
-        if self.release_offsets is not None:
+        if self.release_offsets is not None:  # flow times from the flow's start
             offset = self.release_offsets
         elif self.task.release_time_span > 0:  # drawn only then: other flows' draws unchanged
             span = self.task.release_time_span
             offset = span * torch.rand(n, 1, generator=self.generator, device=self.device)
+            offset = offset + self.flow.clock if self.flow.clock else offset
         else:
-            offset = torch.zeros_like(t)
+            offset = torch.full_like(t, self.flow.clock)  # a live flow: from where it is now
         return pos, t, at_start, offset, goal
 
     def _release_pairs(self) -> tuple[torch.Tensor, torch.Tensor]:
@@ -363,7 +366,7 @@ class MigrationEnv(EnvBase):
         reward, outcome = self.reward(pos, new_pos, new_t, u_propel, u_fluid, goal, crossed)
         terminated = (outcome == ARRIVED) | (outcome == LEFT_DOMAIN)
         truncated = outcome == TIMED_OUT
-        self.flow.advance(task.dt)  # a live flow steps with the agents; others ignore it
+        self.flow.advance(task.dt)  # a live flow's clock moves with the agents; others ignore it
         new_u_fluid = self.flow.velocity(new_pos, (offset + new_t).squeeze(-1))
         return dict(
             observation=self._observe(new_pos, new_t, new_u_fluid, offset + new_t, goal),

@@ -43,9 +43,19 @@ class Flow(nn.Module):
         """Fluid temperature at N points, shape ``[N]``; flows without one have none."""
         raise NotImplementedError(f"{type(self).__name__} has no temperature field")
 
+    # The flow time at which an agent released now starts reading (added to its drawn release
+    # offset): 0 for a flow given as a function of time; a live flow's moves with advance().
+    clock: float = 0.0
+
     def advance(self, dt: float) -> None:
         """Move a flow that evolves by itself (a live solver) on by ``dt``, once per step of
         the agents; a flow given as a function of time ignores it."""
+
+    def replica(self) -> Flow:
+        """The flow for another environment to read: this one, for a flow given as a function
+        of time; a live flow's own second solver from the same start state, so that an
+        evaluation does not step the training's solver."""
+        return self
 
     def inside(self, pos: torch.Tensor) -> torch.Tensor:
         """Whether each of N positions ``[N, 2]`` lies in the closed domain; bool ``[N]``."""
