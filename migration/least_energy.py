@@ -1,0 +1,484 @@
+"""The least propulsion energy from a start to the goal by a time T, by direct shooting.
+
+The problem (the agent's own discrete kinematics, :meth:`MigrationEnv.advance_state`):
+
+    minimise   E = sum_k dt 1/2 |u_propel,k|^2           (k = 0 .. j - 1, j <= K = T / dt)
+    subject to x_{k+1} = step(x_k, t_k, u_propel,k)     (the environment's own step)
+               |u_propel,k,i| <= propel_max             (each component, as the agent)
+               x_k inside the domain                     (k = 1 .. j)
+               |x_j - goal| < delta_0                   (arrival at step j, by step K)
+
+The unknowns are the actions ``a_k = u_propel,k / propel_max`` in [-1, 1]. The flow is a
+differentiable torch module (the double gyre analytically, a recording through its space-time
+interpolation), so the gradient of the cost with respect to every action comes from autograd
+through the rollout. The constraints enter as quadratic penalties whose weight grows
+geometrically over the iterations (a penalty continuation); the arrival step ``j`` is the one of
+least penalised cost along each trajectory (a hard minimum over the steps: arriving earlier is
+allowed). Adam moves the actions, which are then projected back into the box [-1, 1]. What is
+reported is never the penalised cost: each iteration's rollout is judged by the environment's
+own rule (the first step it counts as arrival, no step outside before it), and the least energy
+of a rollout so judged feasible is kept, per restart.
+
+Many problems (test episodes, arrival times) and many initial guesses per problem are one batch
+of ``problems x restarts`` agents: one rollout and one backward pass per iteration serve them
+all. Adam is elementwise, so the restarts do not interact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+
+from migration.agents.naive import episodes_of, naive_trajectories, trajectory_energies
+from migration.envs import MigrationEnv
+from migration.metrics import Trajectory
+
+
+@dataclass(frozen=True)
+class ShootingSettings:
+    """How the least energy is searched for (module docstring)."""
+
+    restarts: int = 16  # initial guesses per problem, the given ones included
+    iterations: int = 200  # L-BFGS steps, one batched rollout and backward pass a trial each
+    memory: int = 8  # curvature pairs L-BFGS keeps
+    # the augmented Lagrangian: the penalty's weight (a miss of one delta_0 against the most
+    # energy the bound allows), multiplied by penalty_growth after every `inner` iterations, at
+    # most penalty_end; the multipliers are updated then too
+    penalty_start: float = 10.0
+    penalty_growth: float = 2.0
+    penalty_end: float = 100.0
+    inner: int = 20
+    margin: float = 1e-3  # the penalties aim this fraction of delta_0 inside every constraint
+    modes: int = 4  # Fourier modes of a random initial guess
+    agreement: float = 0.02  # restarts within this fraction of the best energy agree with it
+    seed: int = 0
+
+    def check(self) -> None:
+        """Refuse a setting out of range, by name (before any work)."""
+        from migration.checks import require
+
+        require(1 <= self.restarts <= 4096, "restarts", self.restarts, "an integer in 1..4096")
+        require(1 <= self.iterations <= 100_000, "iterations", self.iterations, "1..100000")
+        require(1 <= self.memory <= 100, "memory", self.memory, "an integer in 1..100")
+        require(1 <= self.inner <= 100_000, "inner", self.inner, "an integer in 1..100000")
+        require(1 <= self.penalty_growth <= 100, "penalty_growth", self.penalty_growth, "1..100")
+        require(
+            0 < self.penalty_start <= self.penalty_end <= 1e12,
+            "penalty_start",
+            self.penalty_start,
+            "0 < penalty_start <= penalty_end <= 1e12",
+        )
+        require(0 <= self.margin < 0.5, "margin", self.margin, "0 <= margin < 0.5")
+        require(0 <= self.modes <= 64, "modes", self.modes, "an integer in 0..64")
+        require(0 < self.agreement < 1, "agreement", self.agreement, "0 < agreement < 1")
+
+
+@dataclass
+class ShootingResult:
+    """The least energy found for each of M problems over R restarts.
+
+    ``energy[m]`` is the least E_propel of a feasible rollout of problem m (NaN: none found),
+    reached at step ``steps[m]`` by the actions ``actions[m, :steps[m]]`` in [-1, 1];
+    ``restart_energy[m, r]`` is restart r's own best (NaN: never feasible), ``agreement[m]``
+    the share of restarts within ``settings.agreement`` of the best.
+    """
+
+    energy: torch.Tensor  # [M] float64
+    steps: torch.Tensor  # [M] int64, the arrival step of the best rollout (0: none)
+    actions: torch.Tensor  # [M, K, 2]
+    restart_energy: torch.Tensor  # [M, R] float64
+    agreement: torch.Tensor  # [M] float64
+    history: list[dict[str, float]]  # per iteration: penalty weight, feasible share
+
+    @property
+    def feasible(self) -> torch.Tensor:
+        return torch.isfinite(self.energy)
+
+
+def naive_guess(env: MigrationEnv, steps: torch.Tensor) -> torch.Tensor:
+    """The naive agent's actions ``[M, K, 2]`` for each of the M agents of ``env`` arriving at
+    its own step ``steps[m]`` (:func:`migration.agents.naive.naive_trajectories`), clipped to
+    the bound; its steps past ``steps[m]`` repeat the last."""
+    state = env.release_state()
+    times = [int(k) * env.task.dt for k in steps.tolist()]
+    offsets = state["flow_time_offset"][:, 0].tolist()
+    starts, goals = state["position"], state["goal"]
+    naive = naive_trajectories(env.flow, starts, goals, times, env.task.dt, offsets)
+    return padded_actions([ep["propel_velocity"] / env.task.propel_max for ep in naive], steps)
+
+
+def padded_actions(sequences: list[torch.Tensor], steps: torch.Tensor) -> torch.Tensor:
+    """Action sequences ``[K_m, 2]`` as one ``[M, max K, 2]`` in [-1, 1], each cut or padded
+    (its last action repeated) to ``steps[m]`` and beyond."""
+    longest = int(steps.max())
+    out = torch.zeros(len(sequences), longest, 2)
+    for m, sequence in enumerate(sequences):
+        k = min(len(sequence), longest)
+        out[m, :k] = sequence[:k].float()
+        out[m, k:] = sequence[k - 1].float() if k else 0.0
+    return out.clamp(-1.0, 1.0)
+
+
+def random_guesses(count: int, steps: int, modes: int, generator: torch.Generator) -> torch.Tensor:
+    """``count`` smooth random action sequences ``[count, steps, 2]`` in (-1, 1): the sine of a
+    constant uniform in [-pi/2, pi/2] plus ``modes`` Fourier modes of amplitude ~ N(0, 0.5 /
+    mode) (few actions at the bound, where the sine is flat)."""
+    constant = math.pi * (torch.rand(count, 1, 2, generator=generator) - 0.5)  # [count, 1, 2]
+    phase = torch.arange(steps) / max(steps, 1)  # [K] in [0, 1)
+    m = torch.arange(1, modes + 1)  # [modes]
+    angle = 2 * math.pi * m[:, None] * phase[None]  # [modes, K]
+    cos_amp, sin_amp = (
+        torch.randn(2, count, modes, 2, generator=generator) * 0.5 / m[None, :, None]
+    )  # [count, modes, 2] each
+    wave = torch.einsum("cmi,mk->cki", cos_amp, angle.cos()) + torch.einsum(
+        "cmi,mk->cki", sin_amp, angle.sin()
+    )
+    return torch.sin(constant + wave)
+
+
+def least_energy(
+    env: MigrationEnv,
+    steps: torch.Tensor,
+    settings: ShootingSettings,
+    guesses: list[torch.Tensor] = (),
+    progress: Callable[[int, dict[str, float]], None] | None = None,
+) -> ShootingResult:
+    """The least propulsion energy of each of the M agents of ``env`` (each at its own start,
+    goal and flow time, as the environment releases them) arriving by its own step
+    ``steps[m]`` (arrival time ``steps[m] * dt``), over ``settings.restarts`` initial guesses
+    per agent: the ``guesses`` given (each ``[M, K', 2]`` in [-1, 1], e.g. :func:`naive_guess`
+    or a policy's actions) first, then :func:`random_guesses`. ``progress(i, record)`` is called
+    after every iteration."""
+    settings.check()
+    restarts = settings.restarts
+    if len(guesses) > restarts:
+        raise ValueError(f"restarts={restarts} is not allowed: at least the {len(guesses)} guesses")
+    problems = env.num_agents
+    steps = steps.to(torch.int64).cpu()  # [M]
+    if len(steps) != problems or int(steps.min()) < 1:
+        raise ValueError(f"steps={steps.tolist()} is not allowed: one step >= 1 per agent")
+    longest = int(steps.max())
+    batch_env = replicated(env, restarts)  # agent r * M + m: restart r of problem m
+    device = batch_env.device
+
+    generator = torch.Generator().manual_seed(settings.seed)
+    initial = [padded_actions(list(g), steps) for g in guesses]  # each [M, K, 2]
+    count = restarts - len(initial)
+    random = random_guesses(count * problems, longest, settings.modes, generator)
+    actions = torch.cat([*(g[None] for g in initial), random.view(count, problems, longest, 2)])
+    batch = restarts * problems
+    # the unknowns z [B, 2K], actions a = sin(z): the bound holds by construction
+    z = torch.asin(actions.reshape(batch, -1).clamp(-0.99, 0.99)).to(device)
+    horizon = steps.repeat(restarts).to(device)  # [B]: each agent's arrival step
+    best = Best(batch, longest, device)
+    goal_multiplier = torch.zeros(batch, device=device)  # [B]
+    wall_multiplier = torch.zeros(batch, longest, 4, device=device)  # [B, K, 4]
+    weight = settings.penalty_start
+
+    def evaluate(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The augmented Lagrangian of each agent ``[B]`` at ``z`` and its gradient ``[B, 2K]``;
+        the rollout is judged by the environment's rule and the best feasible kept."""
+        z = z.detach().requires_grad_(True)
+        actions = torch.sin(z).view(batch, longest, 2)
+        rollout = shoot(batch_env, actions, horizon, settings.margin)
+        # E / (e_max dt) = sum_k 1/2 |a_k|^2: a Hessian of about one in the actions
+        cost = (
+            rollout.cost_energy / (batch_env.task.e_max * batch_env.task.dt)
+            + augmented(rollout.goal_gap, goal_multiplier, weight)
+            + augmented(rollout.wall_gap, wall_multiplier, weight).sum((1, 2))
+        )
+        (gradient,) = torch.autograd.grad(cost.sum(), z)
+        best.update(rollout, horizon)
+        evaluate.last = rollout
+        return cost.detach(), gradient
+
+    cost, gradient = evaluate(z)
+    memory = Memory(settings.memory)
+    history = []
+    for i in range(settings.iterations):
+        direction = memory.direction(gradient)  # [B, 2K]
+        z, cost, gradient, moved = line_search(evaluate, z, cost, gradient, direction)
+        memory.add(moved, gradient)
+        memory.forget(~moved.any(1))  # no decrease along its direction: steepest descent next
+        if (i + 1) % settings.inner == 0:  # the multipliers' update, then a stiffer penalty
+            evaluate(z)  # the rollout at z itself
+            rollout = evaluate.last
+            goal_multiplier = (goal_multiplier + weight * rollout.goal_gap.detach()).clamp(min=0)
+            wall_multiplier = (wall_multiplier + weight * rollout.wall_gap.detach()).clamp(min=0)
+            weight = min(weight * settings.penalty_growth, settings.penalty_end)
+            cost, gradient = evaluate(z)
+            memory = Memory(settings.memory)  # the curvature of the old penalty is stale
+        record = {
+            "iteration": i,
+            "penalty": weight,
+            "feasible_share": float(torch.isfinite(best.energy).double().mean()),
+        }
+        history.append(record)
+        if progress is not None:
+            progress(i, record)
+    return summarise(best.energy, best.steps, best.actions, restarts, problems, settings, history)
+
+
+class Best:
+    """The least-energy feasible rollout of each of B agents so far."""
+
+    def __init__(self, batch: int, steps: int, device: torch.device):
+        self.energy = torch.full((batch,), math.inf, dtype=torch.float64, device=device)  # [B]
+        self.steps = torch.zeros(batch, dtype=torch.int64, device=device)  # [B]
+        self.actions = torch.zeros(batch, steps, 2, device=device)  # [B, K, 2]
+
+    @torch.no_grad()
+    def update(self, rollout: Rollout, horizon: torch.Tensor) -> None:
+        energy, arrival = rollout.first_arrival(horizon)
+        better = energy < self.energy
+        self.energy = torch.where(better, energy, self.energy)
+        self.steps = torch.where(better, arrival, self.steps)
+        self.actions[better] = rollout.actions[better]
+
+
+class Memory:
+    """Limited-memory BFGS of B independent problems at once: each row its own curvature
+    pairs (s = step, y = change of gradient) and its own scalars; a pair of non-positive
+    curvature is kept with weight 0 (no effect on its row)."""
+
+    def __init__(self, size: int):
+        self.size = size
+        self.pairs: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []  # s, y, rho
+        self.gradient: torch.Tensor | None = None
+
+    def direction(self, gradient: torch.Tensor) -> torch.Tensor:
+        """``-H g`` per row ``[B, D]`` (two-loop recursion; H0 = gamma I, gamma = s.y / y.y of
+        the latest pair, else 1: the energy's Hessian in the actions is about one)."""
+        self.gradient = gradient
+        q = gradient.clone()
+        alphas = []
+        for s, y, rho in reversed(self.pairs):
+            alpha = rho * (s * q).sum(1)  # [B]
+            q -= alpha[:, None] * y
+            alphas.append(alpha)
+        gamma = torch.ones(len(q), device=q.device)
+        if self.pairs:
+            s, y, rho = self.pairs[-1]
+            gamma = torch.where(rho > 0, (s * y).sum(1) / (y * y).sum(1).clamp(min=1e-30), 1.0)
+        r = gamma[:, None] * q
+        for (s, y, rho), alpha in zip(self.pairs, reversed(alphas), strict=True):
+            beta = rho * (y * r).sum(1)
+            r += s * (alpha - beta)[:, None]
+        direction = -r
+        # rows with no curvature yet, or not a descent direction: steepest descent, its
+        # largest move FIRST_STEP
+        fresh = (direction * gradient).sum(1) >= 0  # [B]
+        if self.pairs:
+            fresh |= torch.stack([rho for _, _, rho in self.pairs]).eq(0).all(0)
+        else:
+            fresh |= True
+        steepest = -FIRST_STEP * gradient / gradient.abs().amax(1, keepdim=True).clamp(min=1e-30)
+        return torch.where(fresh[:, None], steepest, direction)
+
+    def forget(self, rows: torch.Tensor) -> None:
+        """Drop the curvature pairs of the ``rows`` ``[B]`` (bool)."""
+        self.pairs = [(s, y, torch.where(rows, 0.0, rho)) for s, y, rho in self.pairs]
+
+    def add(self, step: torch.Tensor, gradient: torch.Tensor) -> None:
+        y = gradient - self.gradient
+        curvature = (step * y).sum(1)  # [B]
+        good = curvature > 1e-10 * step.norm(dim=1) * y.norm(dim=1)
+        rho = torch.where(good, 1.0 / curvature.clamp(min=1e-30), 0.0)
+        self.pairs = [*self.pairs, (step, y, rho)][-self.size :]
+
+
+FIRST_STEP = 0.1  # the largest move of one unknown along the steepest descent, radians of z
+MAX_STEP = 1.0  # the longest move of one unknown in one line-search trial, radians of z
+TRIALS = 12  # halvings of a line search before an agent stays where it is
+
+
+def line_search(
+    evaluate: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
+    z: torch.Tensor,
+    cost: torch.Tensor,
+    gradient: torch.Tensor,
+    direction: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A backtracking (Armijo) line search of each row along its ``direction``: the step
+    starts at 1 (at most :data:`MAX_STEP` per unknown) and halves, row by row, until the cost
+    falls by 1e-4 of the predicted decrease. Returns the new z, cost, gradient and the step
+    taken ``[B, D]`` (zero for a row that found no decrease)."""
+    longest = direction.abs().amax(1).clamp(min=1e-30)  # [B]
+    step = torch.clamp(MAX_STEP / longest, max=1.0)  # [B]
+    slope = (gradient * direction).sum(1)  # [B], < 0
+    pending = torch.ones_like(cost, dtype=torch.bool)
+    new_z, new_cost, new_gradient = z.clone(), cost.clone(), gradient.clone()
+    for _ in range(TRIALS):
+        trial = z + step[:, None] * direction
+        trial_cost, trial_gradient = evaluate(torch.where(pending[:, None], trial, new_z))
+        accept = pending & (trial_cost <= cost + 1e-4 * step * slope)
+        new_z = torch.where(accept[:, None], trial, new_z)
+        new_cost = torch.where(accept, trial_cost, new_cost)
+        new_gradient = torch.where(accept[:, None], trial_gradient, new_gradient)
+        pending &= ~accept
+        if not pending.any():
+            break
+        step = torch.where(pending, step / 2, step)
+    return new_z, new_cost, new_gradient, new_z - z
+
+
+def augmented(gap: torch.Tensor, multiplier: torch.Tensor, weight: float) -> torch.Tensor:
+    """The augmented-Lagrangian term of inequality constraints ``gap <= 0`` (elementwise):
+    ``((multiplier + weight gap)_+^2 - multiplier^2) / (2 weight)``."""
+    return ((multiplier + weight * gap).clamp(min=0).square() - multiplier.square()) / (2 * weight)
+
+
+def summarise(
+    best_energy: torch.Tensor,
+    best_steps: torch.Tensor,
+    best_actions: torch.Tensor,
+    restarts: int,
+    problems: int,
+    settings: ShootingSettings,
+    history: list[dict[str, float]],
+) -> ShootingResult:
+    """The best restart of each problem, and how many restarts agree with it."""
+    per_restart = best_energy.view(restarts, problems).T.cpu()  # [M, R]
+    best = per_restart.min(dim=1)  # values [M], indices [M]
+    rows = best.indices * problems + torch.arange(problems)  # the agent of each best restart
+    energy = torch.where(torch.isfinite(best.values), best.values, torch.nan)
+    close = per_restart <= (1 + settings.agreement) * best.values[:, None]
+    agreement = torch.where(torch.isfinite(best.values), close.double().mean(1), torch.nan)
+    return ShootingResult(
+        energy=energy,
+        steps=best_steps.cpu()[rows],
+        actions=best_actions.cpu()[rows],
+        restart_energy=torch.where(torch.isfinite(per_restart), per_restart, torch.nan),
+        agreement=agreement,
+        history=history,
+    )
+
+
+def replicated(env: MigrationEnv, copies: int) -> MigrationEnv:
+    """An environment of ``copies`` times the agents of ``env``, agent ``c * N + n`` released
+    as agent n (same start, goal and flow-time offset), with no exploring starts."""
+    return released(env, torch.arange(env.num_agents).repeat(copies))
+
+
+def released(env: MigrationEnv, agents: torch.Tensor) -> MigrationEnv:
+    """An environment of the agents ``agents`` ``[N']`` (indices, repeats allowed) of ``env``,
+    each released as there (start, goal, flow-time offset), with no exploring starts."""
+    state = env.release_state()
+    agents = agents.to(state["position"].device)
+    task = dataclasses.replace(env.task, random_start_fraction=0.0, release_time_span=0.0)
+    return MigrationEnv(
+        env.flow,
+        task,
+        len(agents),
+        device=env.device,
+        release_offsets=state["flow_time_offset"][agents, 0],
+        release_pairs=(state["position"][agents], state["goal"][agents]),
+    )
+
+
+@dataclass
+class Rollout:
+    """B agents stepped through K actions: energies, the penalised cost's parts, outcomes."""
+
+    actions: torch.Tensor  # [B, K, 2] the actions rolled out
+    energy: torch.Tensor  # [B, K] E_propel after step k + 1
+    cost_energy: torch.Tensor  # [B] E_propel at each agent's horizon (differentiable)
+    goal_gap: torch.Tensor  # [B] (|x_K - goal| - (1 - margin) delta_0) / delta_0, <= 0 to meet
+    wall_gap: torch.Tensor  # [B, K, 4] distance past each shrunk wall / delta_0, <= 0 inside
+    distance: torch.Tensor  # [B, K] |x - goal| after step k + 1
+    left: torch.Tensor  # [B, K] bool: outside the closed domain after step k + 1
+    radius: float  # delta_0
+
+    def first_arrival(self, horizon: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """By the environment's rule (an arrival is a step that ends inside the domain nearer
+        than delta_0 to the goal; a step outside ends the episode): E_propel ``[B]`` at each
+        agent's first arrival, if it is within ``horizon`` ``[B]`` and no step before it left
+        the domain (else inf), and that step ``[B]`` (1-based; 0 for none)."""
+        k = self.distance.shape[1]
+        arrived = ~self.left & (self.distance < self.radius)  # [B, K]
+        ended = arrived | self.left
+        first = torch.where(ended.any(1), ended.long().argmax(1), k - 1)  # [B], 0-based
+        rows = torch.arange(len(first), device=first.device)
+        ok = arrived[rows, first] & (first + 1 <= horizon)
+        energy = self.energy[rows, first].double()
+        return torch.where(ok, energy, math.inf), torch.where(ok, first + 1, 0)
+
+
+def shoot(
+    env: MigrationEnv, actions: torch.Tensor, horizon: torch.Tensor, margin: float
+) -> Rollout:
+    """Roll the B agents of ``env`` through ``actions`` ``[B, K, 2]``, differentiably in the
+    actions, with the environment's kinematics (:class:`MigrationEnv`: ``u_agent = u_fluid +
+    u_propel``, explicit Euler; ``tests/test_least_energy.py`` holds the two equal to the bit),
+    and the penalty of arriving at step ``horizon[b]``: the squared miss of the goal,
+    ``(|x_K - goal| - (1 - margin) delta_0)_+^2``, plus the squared distances outside the
+    domain (shrunk by ``margin delta_0``) summed over steps 1..K, in units of ``delta_0^2``."""
+    task = env.task
+    radius = task.arrival_radius
+    inset = margin * radius
+    state = env.release_state()
+    pos, goal = state["position"], state["goal"]  # [B, 2]
+    offset, t = state["flow_time_offset"], state["time"]  # [B, 1]: flow time offset + t
+    energy = torch.zeros_like(t[:, 0])  # E_propel so far [B]
+    at_horizon = torch.zeros_like(pos)  # x_K of each agent [B, 2]
+    energies, positions = [], []
+    for k in range(actions.shape[1]):
+        u_fluid = env.flow.velocity(pos, (offset + t).squeeze(-1))  # [B, 2]
+        u_propel = task.propel_max * actions[:, k].clamp(-1.0, 1.0)  # [B, 2]
+        pos = pos + task.dt * (u_fluid + u_propel)  # dx/dt = u_agent, explicit Euler
+        t = t + task.dt
+        energy = energy + task.dt * (0.5 * u_propel.square().sum(-1))
+        at_horizon = torch.where((horizon == k + 1)[:, None], pos, at_horizon)
+        energies.append(energy)
+        positions.append(pos)
+    path = torch.stack(positions, 1)  # [B, K, 2]
+    walls = torch.cat([inset - path, path - (env.domain - inset)], -1) / radius  # [B, K, 4]
+    counted = torch.arange(1, path.shape[1] + 1, device=path.device)[None] <= horizon[:, None]
+    energy_k = torch.stack(energies, 1)  # [B, K]
+    distance = (path.detach() - goal[:, None]).norm(dim=-1)  # [B, K]
+    detached = path.detach()
+    left = ~env.flow.inside(detached.reshape(-1, 2)).view(detached.shape[:2])
+    return Rollout(
+        actions=actions.detach(),
+        energy=energy_k.detach(),
+        cost_energy=energy_k.gather(1, (horizon - 1)[:, None])[:, 0],
+        goal_gap=((at_horizon - goal).norm(dim=-1) - (1 - margin) * radius) / radius,
+        wall_gap=torch.where(counted[..., None], walls, -1.0),
+        distance=distance,
+        left=left,
+        radius=radius,
+    )
+
+
+def trajectories(env: MigrationEnv, result: ShootingResult) -> list[Trajectory | None]:
+    """The best rollout of each problem as a trajectory (the keys of
+    :func:`migration.agents.naive.trajectory_energies`, up to its arrival step, with its
+    ``release_time``, ``start`` and ``goal``); None where none was feasible."""
+    state = env.release_state()
+    start, goal = state["position"], state["goal"]
+    offsets = state["flow_time_offset"][:, 0]
+    time = state["time"][:, :1] + env.task.dt * torch.arange(result.actions.shape[1] + 1)[None]
+    positions, fluid, propel = [start], [], []
+    with torch.no_grad():
+        for k in range(result.actions.shape[1]):
+            state = env.advance_state(state, result.actions[:, k].to(env.device))
+            positions.append(state["position"])
+            fluid.append(state["fluid_velocity"])
+            propel.append(state["propel_velocity"])
+    batch = trajectory_energies(
+        time, torch.stack(positions, 1), torch.stack(fluid, 1), torch.stack(propel, 1), env.task.dt
+    )
+    steps = [max(int(k), 1) for k in result.steps.tolist()]
+    episodes = episodes_of({key: value.cpu() for key, value in batch.items()}, steps)
+    out: list[Trajectory | None] = []
+    for m, episode in enumerate(episodes):
+        if not bool(result.feasible[m]):
+            out.append(None)
+            continue
+        episode.update(release_time=float(offsets[m]), start=start[m].cpu(), goal=goal[m].cpu())
+        out.append(episode)
+    return out
