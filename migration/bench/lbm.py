@@ -32,10 +32,10 @@ from migration.flows.lbm.rb_schema import memory_bytes
 from migration.flows.lbm.solver import DTYPES
 from migration.flows.lbm.stencils import POPULATIONS_PER_NODE
 from migration.flows.lbm.step import (
+    FusedStep,
     StepParameters,
-    compiled_fused_step,
     compiled_step,
-    fused_step,
+    fused_stepper,
 )
 from migration.flows.lbm.units import LatticeUnits
 
@@ -108,22 +108,21 @@ def reference_mlups(
 
 
 def fused_mlups(
-    step: Callable, layout: PaddedLayout, dtype: torch.dtype, device: torch.device, steps: int
+    step: FusedStep, layout: PaddedLayout, dtype: torch.dtype, device: torch.device, steps: int
 ) -> float:
-    """MLUPS of ``step`` (:func:`fused_step` or compiled), two states swapped each step."""
+    """MLUPS of ``step`` (compiled or eager), two states ``[14, size]`` swapped each step."""
     shape = (layout.ny, layout.nx)
     params = _parameters(shape, dtype, device)
-    masks = layout.side_masks(device)
-    current = [layout.new_plane(dtype, device) for _ in range(POPULATIONS_PER_NODE)]
-    spare = [layout.new_plane(dtype, device) for _ in range(POPULATIONS_PER_NODE)]
+    current, spare = step.new_state(dtype, device), step.new_state(dtype, device)
     f, g = _random_planes(shape, dtype, device)
     for plane, values in zip(current, f + g, strict=True):
         layout.cell(plane).copy_(values)
+    step.fill_halos(current, params)
 
     def advance(n: int) -> None:
         nonlocal current, spare
         for _ in range(n):
-            step(current[:9], current[9:], spare[:9], spare[9:], params, masks, layout)
+            step(current, spare, params)
             current, spare = spare, current
 
     return _best_rate(advance, layout.ny * layout.nx, steps, device)
@@ -195,7 +194,7 @@ def main(argv: list[str] | None = None) -> None:
     if not args.quick:  # the compiled steps compile first: left out of the quick form
         dram_bandwidth = copy_bandwidth(1 << 30, repeats=3, device=device)
         records.append(Record("copy_bandwidth_1GiB", dram_bandwidth / 1e9, "GB/s"))
-        fused = compiled_fused_step(layout, dtype, device)
+        fused = fused_stepper(layout, dtype, device)
         mlups = fused_mlups(fused, layout, dtype, device, args.steps)
         records.insert(0, Record(f"lbm_step_compiled_{size}", mlups, "MLUPS", bound))
         reference = compiled_step(shape, dtype, device)
@@ -203,7 +202,8 @@ def main(argv: list[str] | None = None) -> None:
         records.append(Record(f"lbm_reference_step_compiled_{size}", ref_mlups, "MLUPS", bound))
     if not args.no_eager:
         eager_steps = max(ROUNDS, args.steps // 20)
-        eager = fused_mlups(fused_step, layout, dtype, device, eager_steps)
+        eager_step = fused_stepper(layout, dtype, device, compiled=False)
+        eager = fused_mlups(eager_step, layout, dtype, device, eager_steps)
         records.append(Record(f"lbm_step_eager_{size}", eager, "MLUPS", bound))
     print(
         f"threads: {torch.get_num_threads()}, device: {device}; bound = copy bandwidth on a "

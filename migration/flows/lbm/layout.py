@@ -4,9 +4,11 @@ A plane holds the ``ny x nx`` nodes of one population row by row, inside a frame
 halo node on every side, so a row is ``stride = nx + 2`` values long. Flattened, the pull
 ``f_i(x) = f*_i(x - c_i)`` of every node in the cell is one contiguous slice of the plane,
 ``plane[start - (cy * stride + cx) : ... + span]``: a plain offset load, with no index
-arithmetic and no masks. The slice that starts at the first node and ends at the last one
-also covers the halo columns between rows (2 of every ``stride`` values); the step
-computes them and writes zeros there, so they never hold anything but zeros.
+arithmetic and no masks. The halo holds what the walls return (the step's
+``fill_halos``), so a pull that reaches beyond a wall reads the wall condition. The slice
+that starts at the first node and ends at the last one also covers the halo columns
+between rows (2 of every ``stride`` values): the step computes values there too, and the
+halo fill overwrites them.
 
 ``lead`` unused values before the frame put the first node on a 64-byte boundary, so the
 step's stores are aligned.
@@ -78,26 +80,18 @@ class PaddedLayout:
         frame = plane[self.lead : self.size].view(self.ny + 2, self.stride)
         return frame[1:-1, 1:-1]
 
+    def row(self, plane: Tensor, r: int) -> Tensor:
+        """Row ``r`` of the frame of ``plane`` ``[size]`` (0: the bottom halo, ``ny + 1``: the
+        top one), ``[stride]``, a view."""
+        begin = self.lead + r * self.stride
+        return plane[begin : begin + self.stride]
+
+    def column(self, plane: Tensor, c: int) -> Tensor:
+        """Column ``c`` of the frame of ``plane`` over the cell rows (0: the left halo,
+        ``nx + 1``: the right one), ``[ny]``, a strided view."""
+        begin = self.lead + self.stride + c
+        return plane[begin : begin + self.ny * self.stride : self.stride]
+
     def new_plane(self, dtype: torch.dtype, device: torch.device | str) -> Tensor:
         """A zero plane ``[size]``."""
         return torch.zeros(self.size, dtype=dtype, device=device)
-
-    def side_masks(self, device: torch.device | str) -> Tensor:
-        """Bool ``[3, span]``: next to the left wall, next to the right wall, halo column.
-
-        "Next to the left wall" is cell column 0, whose populations with ``cx = 1`` come
-        from beyond the wall; likewise column ``nx - 1`` for the right wall.
-        """
-        k = torch.arange(self.span, device=device) + self.stride + 1
-        col = k % self.stride - 1  # cell column; the halo columns are -1 and nx
-        halo = (col < 0) | (col >= self.nx)
-        return torch.stack((col == 0, col == self.nx - 1, halo))
-
-    def bottom_top(self, device: torch.device | str) -> tuple[Tensor, Tensor]:
-        """Bool ``[span]`` each: cell row 0 (next to the bottom wall), row ``ny - 1`` (top).
-
-        Comparisons of the span index with constants: under ``torch.compile`` they cost no
-        memory traffic.
-        """
-        k = torch.arange(self.span, device=device)
-        return k < self.nx, k >= self.span - self.nx

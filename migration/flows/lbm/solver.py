@@ -19,8 +19,7 @@ from migration.flows.lbm.rb_schema import RayleighBenardConfig, validate
 from migration.flows.lbm.stencils import D2Q5, D2Q9
 from migration.flows.lbm.step import (
     StepParameters,
-    compiled_fused_step,
-    fused_step,
+    fused_stepper,
     stream_flow,
     stream_temperature,
 )
@@ -34,8 +33,9 @@ class RayleighBenardSolver:
 
     Everything public is in free-fall units. The state is the post-collision populations
     ``f_post`` (9 planes ``f*_i - w_i``) and ``g_post`` (5 planes), each ``[ny, nx]``: views
-    of the cell nodes of the flat haloed planes (:class:`PaddedLayout`) that the step reads,
-    while it writes a second set of planes; the two sets swap after every step.
+    of the cell nodes of the flat haloed planes (:class:`PaddedLayout`), the rows of a
+    ``[14, size]`` tensor that the step reads while it writes a second one; the two swap
+    after every step.
 
     Args:
         cfg: the run configuration; validated (and the resolution checked) on entry.
@@ -53,29 +53,25 @@ class RayleighBenardSolver:
         self._params = self.parameters.as_tensor(self.dtype, self.device)
         itemsize = torch.empty((), dtype=self.dtype).element_size()
         self.layout = PaddedLayout(*self.shape, itemsize)
-        self._masks = self.layout.side_masks(self.device)
-        if cfg.compile:
-            self._step = compiled_fused_step(self.layout, self.dtype, self.device)
-        else:
-            self._step = fused_step
-        count = D2Q9.q + D2Q5.q
-        self._planes = [self.layout.new_plane(self.dtype, self.device) for _ in range(count)]
-        self._spare = [self.layout.new_plane(self.dtype, self.device) for _ in range(count)]
+        self._step = fused_stepper(self.layout, self.dtype, self.device, compiled=cfg.compile)
+        self._state = self._step.new_state(self.dtype, self.device)  # [14, size]
+        self._spare = self._step.new_state(self.dtype, self.device)
         f_post, g_post = self.initial_state()
         for view, values in zip(self.f_post + self.g_post, f_post + g_post, strict=True):
             view.copy_(values)
+        self._fill_halos()
         self.steps = 0
         self._fields: tuple[int, tuple[Tensor, Tensor, Tensor, Tensor]] | None = None
 
     @property
     def f_post(self) -> list[Tensor]:
         """The 9 post-collision flow populations ``f*_i - w_i``, ``[ny, nx]`` views."""
-        return [self.layout.cell(plane) for plane in self._planes[: D2Q9.q]]
+        return [self.layout.cell(plane) for plane in self._state[: D2Q9.q]]
 
     @property
     def g_post(self) -> list[Tensor]:
         """The 5 post-collision temperature populations, ``[ny, nx]`` views."""
-        return [self.layout.cell(plane) for plane in self._planes[D2Q9.q :]]
+        return [self.layout.cell(plane) for plane in self._state[D2Q9.q :]]
 
     def initial_state(self) -> tuple[list[Tensor], list[Tensor]]:
         """Fluid at rest, conductive ``T = 1/2 - y`` plus a mode and seeded noise."""
@@ -103,19 +99,9 @@ class RayleighBenardSolver:
         """Advance ``n`` lattice steps, checking stability (:meth:`check`) after the first step
         of the run, every ``cfg.check_every`` steps and after the last of the ``n``: a state
         that is not finite never outlives a call."""
-        q = D2Q9.q
         for k in range(n):
-            current, spare = self._planes, self._spare
-            self._step(
-                current[:q],
-                current[q:],
-                spare[:q],
-                spare[q:],
-                self._params,
-                self._masks,
-                self.layout,
-            )
-            self._planes, self._spare = spare, current
+            self._step(self._state, self._spare, self._params)
+            self._state, self._spare = self._spare, self._state
             self.steps += 1
             if self.steps % self.cfg.check_every == 0 or self.steps == 1 or k == n - 1:
                 self.check()
@@ -140,21 +126,25 @@ class RayleighBenardSolver:
 
         With :meth:`load_state_dict` a run continues from here exactly as if never stopped.
         """
-        return {"planes": torch.stack(self._planes).cpu(), "steps": self.steps}
+        return {"planes": self._state.to("cpu", copy=True), "steps": self.steps}
 
     def load_state_dict(self, state: dict[str, Tensor | int]) -> None:
         """Restore a state from :meth:`state_dict` of a solver with the same lattice."""
         planes = state["planes"]
-        expected = (len(self._planes), self.layout.size)
+        expected = tuple(self._state.shape)
         if tuple(planes.shape) != expected or planes.dtype != self.dtype:
             raise ValueError(
                 f"solver state of shape {tuple(planes.shape)} {planes.dtype} does not fit this "
                 f"lattice ({expected}, {self.dtype})"
             )
-        for plane, saved in zip(self._planes, planes, strict=True):
-            plane.copy_(saved)
+        self._state.copy_(planes)
+        self._fill_halos()  # a state saved with zero halos (the former step's) gets its walls
         self.steps = int(state["steps"])
         self._fields = None
+
+    def _fill_halos(self) -> None:
+        """The walls into the halo of the current planes, after their cell nodes were set."""
+        self._step.fill_halos(self._state, self._params)
 
     # --- fields ---------------------------------------------------------------------------
 

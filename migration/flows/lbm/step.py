@@ -10,9 +10,10 @@ Two forms of the same physics:
   reference, also used to read the fields of a state;
 * :func:`fused_step` on the flat haloed planes of :class:`PaddedLayout`, written into a
   second set of planes (the two are swapped between steps): every streamed read is a plain
-  offset load, the walls are ``torch.where`` on precomputed side masks and on comparisons
-  of the node index (bottom and top rows), and ``torch.compile`` turns the whole step into
-  one loop over the nodes (:func:`compiled_fused_step`).
+  offset load, the walls are values in the halo (:mod:`migration.flows.lbm.halo`,
+  written over the few boundary nodes after each step), and ``torch.compile`` turns the
+  step into one loop over the nodes with no masks, then two short loops over the halos
+  (:class:`FusedStep`, :func:`fused_stepper`).
 """
 
 from __future__ import annotations
@@ -32,14 +33,14 @@ from migration.flows.lbm.boundaries import (
     node_indices,
 )
 from migration.flows.lbm.collision import collide_flow, collide_temperature, magic_rate
+from migration.flows.lbm.halo import fill_halos, halo_links
 from migration.flows.lbm.layout import PaddedLayout
-from migration.flows.lbm.stencils import D2Q5, D2Q9
+from migration.flows.lbm.stencils import D2Q5, D2Q9, POPULATIONS_PER_NODE
 from migration.flows.lbm.streaming import shift
 from migration.flows.lbm.units import LatticeUnits
 
 Planes = Sequence[Tensor]
 StepFn = Callable[[Planes, Planes, Tensor], tuple[list[Tensor], list[Tensor]]]
-FusedStepFn = Callable[[Planes, Planes, Planes, Planes, Tensor, Tensor, PaddedLayout], None]
 
 # Rates of the non-hydrodynamic D2Q9 moments. s_q = 1.2 (Lallemand & Luo 2000 use 1.2-1.9)
 # damps the energy fluxes: with the TRT "magic" choice (1/s_nu - 1/2)(1/s_q - 1/2) = 3/16
@@ -157,49 +158,72 @@ def fused_step(
     f_out: Planes,
     g_out: Planes,
     params: Tensor,
-    masks: Tensor,
     layout: PaddedLayout,
 ) -> None:
-    """One time step on haloed planes, written into ``f_out`` and ``g_out``.
+    """The loop over the nodes of one time step on haloed planes, into ``f_out``, ``g_out``.
 
-    The same physics as :func:`lbm_step`, node for node.
+    The same physics as :func:`lbm_step`, node for node, once the walls are in the halo of
+    the input (:class:`FusedStep` fills them): every population is a plain pull, and the
+    loop holds no mask.
 
     Args:
-        f_post: 9 post-collision flow populations ``f*_i - w_i``, flat planes ``[size]``.
-        g_post: 5 post-collision temperature populations, ``[size]``.
-        f_out, g_out: planes ``[size]`` that receive the next post-collision state over
-            the span (cell nodes, and zeros in the halo columns); distinct from the inputs.
+        f_post: 9 post-collision flow populations ``f*_i - w_i``, flat planes ``[size]``,
+            their halos filled.
+        g_post: 5 post-collision temperature populations, ``[size]``, halos filled.
+        f_out, g_out: planes ``[size]`` that receive the next post-collision state over the
+            span (whose halo columns get values the halo fill overwrites); distinct from the
+            inputs.
         params: :meth:`StepParameters.as_tensor`, ``[9]``.
-        masks: :meth:`PaddedLayout.side_masks`, bool ``[3, span]``.
         layout: the layout of every plane.
     """
-    *_, t_hot, t_cold = params.unbind()
-    left, right, halo = masks.unbind()
-    bottom, top = layout.bottom_top(masks.device)
-    beyond_x = {1: left, -1: right, 0: None}  # the source x - c lies beyond this wall
-    beyond_y = {1: bottom, -1: top, 0: None}
-    f = []
-    for i, (cx, cy) in enumerate(D2Q9.velocities):
-        reflected = layout.here(f_post[D2Q9.opposite[i]])
-        mask = either(beyond_x[cx], beyond_y[cy])
-        f.append(bounce_back(layout.pull(f_post[i], cx, cy), reflected, mask))
-    g = []
-    for i, (cx, cy) in enumerate(D2Q5.velocities):
-        streamed = layout.pull(g_post[i], cx, cy)
-        reflected = layout.here(g_post[D2Q5.opposite[i]])
-        if cy != 0:  # fixed temperature: hot bottom (cy = 1), cold top (cy = -1)
-            t_wall = t_hot if cy == 1 else t_cold
-            weight = D2Q5.weights[i]
-            g.append(anti_bounce_back(streamed, reflected, beyond_y[cy], weight, t_wall))
-        else:
-            g.append(bounce_back(streamed, reflected, beyond_x[cx]))
+    f = [layout.pull(f_post[i], cx, cy) for i, (cx, cy) in enumerate(D2Q9.velocities)]
+    g = [layout.pull(g_post[i], cx, cy) for i, (cx, cy) in enumerate(D2Q5.velocities)]
     f_next, g_next = collide(f, g, params)
     for out, value in zip([*f_out, *g_out], [*f_next, *g_next], strict=True):
-        layout.here(out).copy_(torch.where(halo, 0.0, value))
+        layout.here(out).copy_(value)
+
+
+class FusedStep:
+    """One time step on a state ``[14, size]`` (its rows the 9 + 5 haloed planes):
+    :func:`fused_step`, then the walls into the halo of the output
+    (:func:`migration.flows.lbm.halo.fill_halos`).
+
+    Args:
+        layout, dtype, device: of every plane.
+        compiled: run both parts through ``torch.compile`` (one loop over the nodes, one
+            short loop over the halo nodes).
+    """
+
+    def __init__(
+        self, layout: PaddedLayout, dtype: torch.dtype, device: torch.device, compiled: bool
+    ):
+        self.layout = layout
+        self.links = halo_links(layout, dtype, device)
+        if compiled:
+            self._nodes = torch.compile(fused_step, dynamic=False, fullgraph=True)
+            self._walls = torch.compile(fill_halos, dynamic=False, fullgraph=True)
+        else:
+            self._nodes, self._walls = fused_step, fill_halos
+
+    def new_state(self, dtype: torch.dtype, device: torch.device | str) -> Tensor:
+        """A zero state ``[14, size]``."""
+        return torch.zeros(POPULATIONS_PER_NODE, self.layout.size, dtype=dtype, device=device)
+
+    def __call__(self, state: Tensor, out: Tensor, params: Tensor) -> None:
+        """Advance ``state`` ``[14, size]`` (halos filled) into ``out``, halos filled."""
+        planes, next_planes = state.unbind(), out.unbind()
+        q = D2Q9.q
+        f_post, g_post, f_out, g_out = planes[:q], planes[q:], next_planes[:q], next_planes[q:]
+        self._nodes(f_post, g_post, f_out, g_out, params, self.layout)
+        self.fill_halos(out, params)
+
+    def fill_halos(self, state: Tensor, params: Tensor) -> None:
+        """Write the walls into the halos of ``state`` ``[14, size]``, whose cells are set."""
+        self._walls(state, self.links, params[-2], params[-1])
 
 
 _COMPILED: dict[tuple[tuple[int, int], torch.dtype, str], StepFn] = {}
-_COMPILED_FUSED: dict[tuple[PaddedLayout, torch.dtype, str], FusedStepFn] = {}
+_FUSED: dict[tuple[PaddedLayout, torch.dtype, str, bool], FusedStep] = {}
 
 
 def compiled_step(shape: tuple[int, int], dtype: torch.dtype, device: torch.device) -> StepFn:
@@ -210,11 +234,11 @@ def compiled_step(shape: tuple[int, int], dtype: torch.dtype, device: torch.devi
     return _COMPILED[key]
 
 
-def compiled_fused_step(
-    layout: PaddedLayout, dtype: torch.dtype, device: torch.device
-) -> FusedStepFn:
-    """:func:`fused_step` through ``torch.compile``, one compiled function per key."""
-    key = (layout, dtype, str(device))
-    if key not in _COMPILED_FUSED:
-        _COMPILED_FUSED[key] = torch.compile(fused_step, dynamic=False, fullgraph=True)
-    return _COMPILED_FUSED[key]
+def fused_stepper(
+    layout: PaddedLayout, dtype: torch.dtype, device: torch.device, compiled: bool = True
+) -> FusedStep:
+    """The :class:`FusedStep` of a lattice, one per key (compiled once per process)."""
+    key = (layout, dtype, str(device), compiled)
+    if key not in _FUSED:
+        _FUSED[key] = FusedStep(layout, dtype, device, compiled)
+    return _FUSED[key]

@@ -11,8 +11,7 @@ from migration.flows.lbm import (
 from migration.flows.lbm.layout import PaddedLayout
 from migration.flows.lbm.step import (
     StepParameters,
-    compiled_fused_step,
-    fused_step,
+    fused_stepper,
     lbm_step,
 )
 
@@ -25,16 +24,16 @@ def _moving_state(shape, dtype, seed=2):
     return f, g
 
 
-def _run_fused(step, f, g, params, layout, steps):
-    """``steps`` fused steps from ``[ny, nx]`` planes; returns the ``[ny, nx]`` cell views."""
+def _run_fused(compiled, f, g, params, layout, steps):
+    """``steps`` fused steps from ``[ny, nx]`` planes; returns the state ``[14, size]``."""
     dtype = f[0].dtype
-    current = [layout.new_plane(dtype, "cpu") for _ in range(14)]
-    spare = [layout.new_plane(dtype, "cpu") for _ in range(14)]
+    step = fused_stepper(layout, dtype, torch.device("cpu"), compiled=compiled)
+    current, spare = step.new_state(dtype, "cpu"), step.new_state(dtype, "cpu")
     for plane, values in zip(current, f + g, strict=True):
         layout.cell(plane).copy_(values)
-    masks = layout.side_masks("cpu")
+    step.fill_halos(current, params)
     for _ in range(steps):
-        step(current[:9], current[9:], spare[:9], spare[9:], params, masks, layout)
+        step(current, spare, params)
         current, spare = spare, current
     return current
 
@@ -46,14 +45,12 @@ def test_fused_step_is_the_reference_step(dtype):
     params = StepParameters.from_units(units).as_tensor(dtype, "cpu")
     layout = PaddedLayout(*shape, itemsize=torch.empty((), dtype=dtype).element_size())
     f, g = _moving_state(shape, dtype)
-    fused = _run_fused(fused_step, f, g, params, layout, steps=15)
+    fused = _run_fused(False, f, g, params, layout, steps=15)
     for _ in range(15):
         f, g = lbm_step(f, g, params)
     for plane, reference in zip(fused, f + g, strict=True):
         torch.testing.assert_close(layout.cell(plane), reference, atol=0, rtol=0)
-        outside = plane.clone()
-        layout.cell(outside).zero_()
-        assert not outside.any()  # halo and lead stay zero
+        assert not plane[: layout.lead].any()  # the lead is never written
 
 
 def test_compiled_step_matches_eager():
@@ -62,8 +59,7 @@ def test_compiled_step_matches_eager():
     params = StepParameters.from_units(units).as_tensor(torch.float32, "cpu")
     layout = PaddedLayout(*shape)
     f, g = _moving_state(shape, torch.float32)
-    eager = _run_fused(fused_step, f, g, params, layout, steps=10)
-    step = compiled_fused_step(layout, torch.float32, torch.device("cpu"))
-    compiled = _run_fused(step, f, g, params, layout, steps=10)
+    eager = _run_fused(False, f, g, params, layout, steps=10)
+    compiled = _run_fused(True, f, g, params, layout, steps=10)
     for a, b in zip(compiled, eager, strict=True):
         torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
