@@ -2,7 +2,10 @@
 
 The smart agent (the policy training ended on, or ``--checkpoint``) and its naive twin move
 together through the evolving flow, drawn beneath them (velocity vectors coloured by speed; the
-temperature too in a flow that has one), each with its trail and cumulative E_propel. Written
+temperature too in a flow that has one) and, in grey, the forward FTLE field of the flow at each
+frame over the episode's duration (its repelling Lagrangian coherent structures:
+:mod:`migration.flows.lyapunov`; ``--no-ftle`` leaves it out), each with its trail and
+cumulative E_propel. Written
 as ``animation.gif`` (matplotlib's PillowWriter) into the checkpoint's evaluation folder
 (``eval/``, ``eval-<name>/``), and as ``animation.mp4`` too where ffmpeg is installed.
 """
@@ -24,6 +27,7 @@ from tqdm import tqdm  # noqa: E402
 
 from migration import build, plots  # noqa: E402
 from migration.atomic import write_atomic  # noqa: E402
+from migration.flows.lyapunov import ftle_field  # noqa: E402
 from migration.metrics import Evaluation  # noqa: E402
 from migration.persistence import stored_config  # noqa: E402
 from migration.rollouts import evaluate_actor  # noqa: E402
@@ -39,11 +43,17 @@ def frame_steps(steps: int, max_frames: int) -> np.ndarray:
 
 
 def make_animation(
-    evaluation: Evaluation, episode: int, dt: float, max_frames: int, temperature: bool
+    evaluation: Evaluation,
+    episode: int,
+    dt: float,
+    max_frames: int,
+    temperature: bool,
+    ftle: bool = False,
 ) -> tuple[plt.Figure, animation.FuncAnimation]:
     """The smart agent of ``episode`` and its naive twin through the flow, one frame per drawn
     step (:func:`frame_steps`) of ``dt``; the flow at the episode's flow time
-    ``release_time + t``. Returns the figure and its animation."""
+    ``release_time + t``; with ``ftle``, the forward FTLE field of every frame beneath (one
+    batch of particles for all frames). Returns the figure and its animation."""
     flow = evaluation.flow
     smart, naive = evaluation.smart[episode], evaluation.naive[episode]
     steps = max(len(smart["time"]), len(naive["time"])) - 1
@@ -53,10 +63,17 @@ def make_animation(
         1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [2.2, 1]}, constrained_layout=True
     )
     X, Y, U, V = plots.flow_grid(flow, release, nx=28)
+    extent = (0, flow.length, 0, flow.height)
+    lyapunov = None
+    if ftle:  # [F, ny, nx], over the episode's duration from each frame's flow time
+        horizon = float(smart["time"][-1])
+        lyapunov = ftle_field(flow, (release + frames * dt).tolist(), horizon, nx=97).forward
+        ridges = ax.imshow(lyapunov[0].numpy(), origin="lower", extent=extent, cmap="Greys")
+        ridges.set_clim(0, float(lyapunov.nan_to_num(0).max()) or 1.0)
     if temperature:
         *_, T = plots.temperature_grid(flow, release, nx=96)
-        extent = (0, flow.length, 0, flow.height)
         image = ax.imshow(T, origin="lower", extent=extent, cmap="coolwarm", vmin=-0.5, vmax=0.5)
+        image.set_alpha(0.6 if ftle else 1.0)
         quiver = ax.quiver(X, Y, U, V, color="k", alpha=0.6, scale=12 * flow.max_speed)
     else:
         image = None
@@ -80,6 +97,8 @@ def make_animation(
 
     def draw(k: int):
         t = k * dt
+        if lyapunov is not None:
+            ridges.set_data(lyapunov[int(np.searchsorted(frames, k))].numpy())
         _, _, U, V = plots.flow_grid(flow, release + t, nx=28)
         if image is None:
             quiver.set_UVC(U, V, np.hypot(U, V))
@@ -116,9 +135,11 @@ def animate_run(
     episode: int | None = None,
     fps: int = 15,
     max_frames: int = 200,
+    ftle: bool = True,
 ) -> list[Path]:
     """Animate a run's policy (default: the policy training ended on) in its evaluation
-    episode ``episode`` (default: the best return); return the files written."""
+    episode ``episode`` (default: the best return), over the flow's FTLE field unless not
+    ``ftle``; return the files written."""
     if fps < 1 or max_frames < 2:
         raise ValueError(f"fps={fps} and max_frames={max_frames}: fps >= 1, max_frames >= 2")
     run = RunFolder(run_dir)
@@ -132,7 +153,7 @@ def animate_run(
     evaluation = evaluate_actor(env, build.load_policy(cfg, env, run.checkpoint(checkpoint)))
     episode = evaluation.best if episode is None else episode
     fig, anim = make_animation(
-        evaluation, episode, cfg.env.dt, max_frames, cfg.flow.has_temperature
+        evaluation, episode, cfg.env.dt, max_frames, cfg.flow.has_temperature, ftle
     )
     frames = len(frame_steps(len(evaluation.smart[episode]["time"]) - 1, max_frames))
     out = run.eval_dir(checkpoint, final)
@@ -158,10 +179,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--max-frames", type=int, default=200, help="at most this many frames (default 200)"
     )
+    parser.add_argument(
+        "--no-ftle", action="store_true", help="leave out the FTLE field beneath the agents"
+    )
     args = parser.parse_args(argv)
     try:
         written = animate_run(
-            args.run_dir, args.checkpoint, args.episode, args.fps, args.max_frames
+            args.run_dir, args.checkpoint, args.episode, args.fps, args.max_frames, not args.no_ftle
         )
     except (FileNotFoundError, ValueError, RunFolderBusy) as error:
         print(f"error: {error}", file=sys.stderr)
