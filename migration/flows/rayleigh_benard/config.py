@@ -122,7 +122,7 @@ class RecordedRayleighBenardConfig(RayleighBenardConfig):
 
     @property
     def velocity_scale(self) -> float:
-        """``k``: the agent's velocity unit over the free-fall velocity (see ``units``)."""
+        """``k``: the free-fall velocity in the agent's velocity unit, ``U / k`` (see ``units``)."""
         return self.lattice_mach / math.sqrt(3) if self.units == "lattice" else 1.0
 
     @property

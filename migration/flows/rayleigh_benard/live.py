@@ -50,7 +50,7 @@ class LiveFlow(RecordedFlow):
     Args:
         solver: a solver at the end of its spin-up (``solver.cfg``: the recorded flow's config,
             with ``spinup`` and ``interval``), the state flow time 0 is.
-        velocity_scale: ``k``, the agent's velocity unit over the free-fall velocity.
+        velocity_scale: ``k``, the free-fall velocity in the agent's velocity unit ``U / k``.
         stored_resolution: nodes across H of the fields the agents read (a divisor of the
             solver's resolution, as for a recording).
     """
