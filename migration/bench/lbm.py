@@ -1,16 +1,20 @@
 """``python -m migration.bench lbm [--json FILE] [--threads N] [--quick]``: MLUPS against the
-bandwidth bound.
+tightest of a bandwidth bound and an arithmetic bound.
 
 Measures, in one run:
 
 * the copy bandwidth (bytes read + bytes written per second) of ``dst.copy_(src)`` where
   ``src`` and ``dst`` are each the size of one lattice state (14 haloed planes), which is
-  what one step does: read one state, write the other; and, for reference, on 1 GiB;
-* the bound it implies for a D2Q9 + D2Q5 step, every population read once and written once:
-  ``(9 + 5) * 2 * itemsize`` bytes per node update (112 B in float32; the side-wall masks, 3 B
-  per node, are not counted);
+  what one step does: read one state, write the other; and, for reference, on 1 GiB (the
+  rate of a lattice too large for the caches: two 512 x 256 states fit in this machine's);
+* the bandwidth bound it implies for a D2Q9 + D2Q5 step, every population read once and
+  written once: ``(9 + 5) * 2 * itemsize`` bytes per node update (112 B in float32);
+* the arithmetic bound: the machine's float32 peak, measured as the best rate of
+  ``torch.mm`` on square matrices (multiply-adds, 2 FLOPs each, on the same threads), over the
+  FLOPs of one node update counted from the step as written (:func:`flops_per_node`);
 * the million lattice-node updates per second (MLUPS) of the solver's step compiled and
-  eager, and of the reference step (:func:`lbm_step`) compiled.
+  eager, and of the reference step (:func:`lbm_step`) compiled, each with the tightest of
+  the two bounds as its limit.
 
 Every figure is the best of several rounds, so that a neighbour's burst on a shared machine
 does not decide it.
@@ -57,6 +61,52 @@ def copy_bandwidth(nbytes: int, repeats: int, device: torch.device) -> float:
         _sync(device)
         best = min(best, time.perf_counter() - start)
     return 2 * src.numel() * 4 / best
+
+
+ARITHMETIC_OPS = ("aten.add.Tensor", "aten.sub.Tensor", "aten.mul.Tensor", "aten.div.Tensor")
+
+
+def flops_per_node(layout: PaddedLayout, params: Tensor) -> float:
+    """Floating-point operations of one node update of the solver's step on ``layout``,
+    counted from the step as written: every elementwise add, subtract, multiply and divide
+    of the loop over the nodes and of the halo fill, one per element it produces, over the
+    ``ny * nx`` nodes.
+
+    Counted on a trace of one eager step. Selections and negations are not counted, and a
+    multiply and an add that the compiler may fuse count two, so that the arithmetic bound
+    holds: the count is what the hardware has to execute at least.
+    """
+    from torch.fx.experimental.proxy_tensor import make_fx
+
+    step = fused_stepper(layout, params.dtype, params.device, compiled=False)
+    state = step.new_state(params.dtype, params.device)
+    graph = make_fx(lambda a, b, p: step(a, b, p))(state, state.clone(), params)
+    flops = 0
+    for node in graph.graph.nodes:
+        value = node.meta.get("val")
+        if str(node.target) in ARITHMETIC_OPS and isinstance(value, Tensor):
+            flops += value.numel()
+    return flops / (layout.ny * layout.nx)
+
+
+def matmul_peak(
+    device: torch.device, sizes: tuple[int, ...] = (512, 1024, 2048), repeats: int = 10
+) -> float:
+    """The float32 peak, FLOP/s: the best rate of ``torch.mm`` of ``n x n`` matrices (``2 n^3``
+    FLOPs: multiply-adds) over ``sizes``; the vendor's kernels run close to the peak of the
+    fused multiply-add units, so this is a lower estimate of it."""
+    best = 0.0
+    for n in sizes:
+        a, b = torch.rand(n, n, device=device), torch.rand(n, n, device=device)
+        out = torch.empty(n, n, device=device)
+        torch.mm(a, b, out=out)  # warm up
+        for _ in range(repeats):
+            _sync(device)
+            start = time.perf_counter()
+            torch.mm(a, b, out=out)
+            _sync(device)
+            best = max(best, 2 * n**3 / (time.perf_counter() - start))
+    return best
 
 
 def _parameters(shape: tuple[int, int], dtype: torch.dtype, device: torch.device) -> Tensor:
@@ -117,7 +167,6 @@ def fused_mlups(
     f, g = _random_planes(shape, dtype, device)
     for plane, values in zip(current, f + g, strict=True):
         layout.cell(plane).copy_(values)
-    step.fill_halos(current, params)
 
     def advance(n: int) -> None:
         nonlocal current, spare
@@ -184,17 +233,33 @@ def main(argv: list[str] | None = None) -> None:
     bytes_per_node = POPULATIONS_PER_NODE * 2 * itemsize
     state_bytes = POPULATIONS_PER_NODE * layout.size * itemsize
     bandwidth = copy_bandwidth(state_bytes, repeats=50, device=device)
-    bound = bandwidth / bytes_per_node / 1e6
+    bandwidth_bound = bandwidth / bytes_per_node / 1e6
+    fused = fused_stepper(layout, dtype, device, compiled=not args.quick)
+    flops = flops_per_node(layout, _parameters(shape, dtype, device))
+    peak = matmul_peak(device, sizes=(256,) if args.quick else (512, 1024, 2048))
+    arithmetic_bound = peak / flops / 1e6
+    bounds = {"bandwidth": bandwidth_bound, "arithmetic": arithmetic_bound}
+    tightest = min(bounds, key=bounds.get)
+    bound = bounds[tightest]
     size = f"{args.nx}x{args.ny}_{args.dtype}"
     state_mib = f"{state_bytes / 2**20:.1f}MiB".replace(".", "p")
     records = [
         Record(f"copy_bandwidth_state_sized_{state_mib}", bandwidth / 1e9, "GB/s"),
-        Record(f"bandwidth_bound_{bytes_per_node}B_per_node_at_state_sized_copy", bound, "MLUPS"),
+        Record(
+            f"bandwidth_bound_{bytes_per_node}B_per_node_at_state_sized_copy",
+            bandwidth_bound,
+            "MLUPS",
+        ),
+        Record("matmul_peak_float32", peak / 1e9, "GFLOP/s"),
+        Record("flops_per_node_update", flops, "FLOP"),
+        Record(
+            f"arithmetic_bound_{flops:.0f}_flop_per_node_at_matmul_peak", arithmetic_bound, "MLUPS"
+        ),
+        Record(f"tightest_bound_{tightest}", bound, "MLUPS"),
     ]
     if not args.quick:  # the compiled steps compile first: left out of the quick form
         dram_bandwidth = copy_bandwidth(1 << 30, repeats=3, device=device)
         records.append(Record("copy_bandwidth_1GiB", dram_bandwidth / 1e9, "GB/s"))
-        fused = fused_stepper(layout, dtype, device)
         mlups = fused_mlups(fused, layout, dtype, device, args.steps)
         records.insert(0, Record(f"lbm_step_compiled_{size}", mlups, "MLUPS", bound))
         reference = compiled_step(shape, dtype, device)
@@ -206,8 +271,10 @@ def main(argv: list[str] | None = None) -> None:
         eager = fused_mlups(eager_step, layout, dtype, device, eager_steps)
         records.append(Record(f"lbm_step_eager_{size}", eager, "MLUPS", bound))
     print(
-        f"threads: {torch.get_num_threads()}, device: {device}; bound = copy bandwidth on a "
-        f"{state_bytes / 2**20:.1f} MiB state-sized buffer / {bytes_per_node} B per node update"
+        f"threads: {torch.get_num_threads()}, device: {device}; limit = the tightest bound, "
+        f"{tightest}: bandwidth = copy bandwidth on a {state_bytes / 2**20:.1f} MiB "
+        f"state-sized buffer / {bytes_per_node} B per node update; arithmetic = torch.mm's "
+        f"float32 rate / {flops:.0f} FLOPs per node update"
     )
     emit(records, args.json, command_line("lbm", argv))
 

@@ -59,7 +59,6 @@ class RayleighBenardSolver:
         f_post, g_post = self.initial_state()
         for view, values in zip(self.f_post + self.g_post, f_post + g_post, strict=True):
             view.copy_(values)
-        self._fill_halos()
         self.steps = 0
         self._fields: tuple[int, tuple[Tensor, Tensor, Tensor, Tensor]] | None = None
 
@@ -137,14 +136,9 @@ class RayleighBenardSolver:
                 f"solver state of shape {tuple(planes.shape)} {planes.dtype} does not fit this "
                 f"lattice ({expected}, {self.dtype})"
             )
-        self._state.copy_(planes)
-        self._fill_halos()  # a state saved with zero halos (the former step's) gets its walls
+        self._state.copy_(planes)  # its halo is written by the next step
         self.steps = int(state["steps"])
         self._fields = None
-
-    def _fill_halos(self) -> None:
-        """The walls into the halo of the current planes, after their cell nodes were set."""
-        self._step.fill_halos(self._state, self._params)
 
     # --- fields ---------------------------------------------------------------------------
 

@@ -9,11 +9,11 @@ Two forms of the same physics:
 * :func:`lbm_step` on ``[ny, nx]`` planes, streaming by slice-and-pad: the readable
   reference, also used to read the fields of a state;
 * :func:`fused_step` on the flat haloed planes of :class:`PaddedLayout`, written into a
-  second set of planes (the two are swapped between steps): every streamed read is a plain
-  offset load, the walls are values in the halo (:mod:`migration.flows.lbm.halo`,
-  written over the few boundary nodes after each step), and ``torch.compile`` turns the
-  step into one loop over the nodes with no masks, then two short loops over the halos
-  (:class:`FusedStep`, :func:`fused_stepper`).
+  second set of planes (the two are swapped between steps): the walls are first written
+  into the halo (:mod:`migration.flows.lbm.halo`, over the few boundary nodes), then every
+  streamed read is a plain offset load, and ``torch.compile`` turns the step into one short
+  loop over the halo and one loop over the nodes with no masks (:class:`FusedStep`,
+  :func:`fused_stepper`).
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from migration.flows.lbm.boundaries import (
     node_indices,
 )
 from migration.flows.lbm.collision import collide_flow, collide_temperature, magic_rate
-from migration.flows.lbm.halo import fill_halos, halo_links
+from migration.flows.lbm.halo import HaloLinks, fill_halos, halo_links
 from migration.flows.lbm.layout import PaddedLayout
 from migration.flows.lbm.stencils import D2Q5, D2Q9, POPULATIONS_PER_NODE
 from migration.flows.lbm.streaming import shift
@@ -153,45 +153,47 @@ def lbm_step(f_post: Planes, g_post: Planes, params: Tensor) -> tuple[list[Tenso
 
 
 def fused_step(
-    f_post: Planes,
-    g_post: Planes,
-    f_out: Planes,
-    g_out: Planes,
+    state: Tensor,
+    out: Planes,
     params: Tensor,
+    links: HaloLinks,
     layout: PaddedLayout,
 ) -> None:
-    """The loop over the nodes of one time step on haloed planes, into ``f_out``, ``g_out``.
+    """One time step on haloed planes: the walls into the halo of ``state``, then the loop
+    over the nodes into ``out``.
 
-    The same physics as :func:`lbm_step`, node for node, once the walls are in the halo of
-    the input (:class:`FusedStep` fills them): every population is a plain pull, and the
-    loop holds no mask.
+    The same physics as :func:`lbm_step`, node for node. Once the walls are in the halo
+    (:func:`migration.flows.lbm.halo.fill_halos`, a short loop over the halo nodes), every
+    population is a plain pull and the loop over the nodes holds no mask. The halo of
+    ``out`` is left to the step that reads it.
 
     Args:
-        f_post: 9 post-collision flow populations ``f*_i - w_i``, flat planes ``[size]``,
-            their halos filled.
-        g_post: 5 post-collision temperature populations, ``[size]``, halos filled.
-        f_out, g_out: planes ``[size]`` that receive the next post-collision state over the
-            span (whose halo columns get values the halo fill overwrites); distinct from the
-            inputs.
+        state: the 14 post-collision planes ``[14, size]`` (9 flow populations
+            ``f*_i - w_i``, then 5 temperature populations), cells set; its halo is written.
+        out: the 14 planes ``[size]`` (rows of another state) that receive the next
+            post-collision cells over the span, whose halo columns get values the next
+            halo fill overwrites.
         params: :meth:`StepParameters.as_tensor`, ``[9]``.
+        links: :func:`migration.flows.lbm.halo.halo_links` of ``layout``.
         layout: the layout of every plane.
     """
-    f = [layout.pull(f_post[i], cx, cy) for i, (cx, cy) in enumerate(D2Q9.velocities)]
-    g = [layout.pull(g_post[i], cx, cy) for i, (cx, cy) in enumerate(D2Q5.velocities)]
+    fill_halos(state, links, params[-2], params[-1])
+    planes, q = state.unbind(), D2Q9.q
+    f = [layout.pull(planes[i], cx, cy) for i, (cx, cy) in enumerate(D2Q9.velocities)]
+    g = [layout.pull(planes[q + i], cx, cy) for i, (cx, cy) in enumerate(D2Q5.velocities)]
     f_next, g_next = collide(f, g, params)
-    for out, value in zip([*f_out, *g_out], [*f_next, *g_next], strict=True):
-        layout.here(out).copy_(value)
+    for plane, value in zip(out, [*f_next, *g_next], strict=True):
+        layout.here(plane).copy_(value)
 
 
 class FusedStep:
-    """One time step on a state ``[14, size]`` (its rows the 9 + 5 haloed planes):
-    :func:`fused_step`, then the walls into the halo of the output
-    (:func:`migration.flows.lbm.halo.fill_halos`).
+    """:func:`fused_step` on the states ``[14, size]`` of one lattice (their rows the 9 + 5
+    haloed planes), compiled or eager.
 
     Args:
         layout, dtype, device: of every plane.
-        compiled: run both parts through ``torch.compile`` (one loop over the nodes, one
-            short loop over the halo nodes).
+        compiled: run the step through ``torch.compile`` (a short loop over the halo
+            nodes, then one loop over the nodes).
     """
 
     def __init__(
@@ -199,27 +201,25 @@ class FusedStep:
     ):
         self.layout = layout
         self.links = halo_links(layout, dtype, device)
-        if compiled:
-            self._nodes = torch.compile(fused_step, dynamic=False, fullgraph=True)
-            self._walls = torch.compile(fill_halos, dynamic=False, fullgraph=True)
-        else:
-            self._nodes, self._walls = fused_step, fill_halos
+        self._step = (
+            torch.compile(fused_step, dynamic=False, fullgraph=True) if compiled else fused_step
+        )
+        # The rows of the states written, by data pointer: the step takes the planes it writes
+        # one by one (a state written as a whole would cost ``torch.compile`` a copy of it).
+        self._rows: dict[int, tuple[Tensor, ...]] = {}
 
     def new_state(self, dtype: torch.dtype, device: torch.device | str) -> Tensor:
         """A zero state ``[14, size]``."""
         return torch.zeros(POPULATIONS_PER_NODE, self.layout.size, dtype=dtype, device=device)
 
     def __call__(self, state: Tensor, out: Tensor, params: Tensor) -> None:
-        """Advance ``state`` ``[14, size]`` (halos filled) into ``out``, halos filled."""
-        planes, next_planes = state.unbind(), out.unbind()
-        q = D2Q9.q
-        f_post, g_post, f_out, g_out = planes[:q], planes[q:], next_planes[:q], next_planes[q:]
-        self._nodes(f_post, g_post, f_out, g_out, params, self.layout)
-        self.fill_halos(out, params)
-
-    def fill_halos(self, state: Tensor, params: Tensor) -> None:
-        """Write the walls into the halos of ``state`` ``[14, size]``, whose cells are set."""
-        self._walls(state, self.links, params[-2], params[-1])
+        """Advance ``state`` ``[14, size]`` into ``out``, another state (see :func:`fused_step`)."""
+        rows = self._rows.get(out.data_ptr())  # the cached rows keep that memory theirs
+        if rows is None:
+            if len(self._rows) > 3:  # states come and go in pairs: forget the older ones
+                self._rows.clear()
+            rows = self._rows[out.data_ptr()] = out.unbind()
+        self._step(state, rows, params, self.links, self.layout)
 
 
 _COMPILED: dict[tuple[tuple[int, int], torch.dtype, str], StepFn] = {}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from migration.flows.lbm.halo import fill_halos
 from migration.flows.lbm.layout import PaddedLayout
 from migration.flows.lbm.stencils import D2Q5, D2Q9
 from migration.flows.lbm.step import fused_stepper, stream_flow, stream_temperature
@@ -43,9 +44,7 @@ def test_filled_halos_pull_the_walls_of_the_reference_streaming(shape):
     for plane, values in zip(planes, state, strict=True):
         layout.cell(plane).copy_(values)
     t_hot, t_cold = torch.tensor(0.5, dtype=torch.float64), torch.tensor(-0.5, dtype=torch.float64)
-    params = torch.zeros(9, dtype=torch.float64)
-    params[-2:] = torch.stack((t_hot, t_cold))
-    step.fill_halos(planes, params)
+    fill_halos(planes, step.links, t_hot, t_cold)
     expected = stream_flow(state[:9]) + stream_temperature(state[9:], t_hot, t_cold)
     velocities = D2Q9.velocities + D2Q5.velocities
     assert len(velocities) == len(planes)

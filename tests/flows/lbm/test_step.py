@@ -31,7 +31,6 @@ def _run_fused(compiled, f, g, params, layout, steps):
     current, spare = step.new_state(dtype, "cpu"), step.new_state(dtype, "cpu")
     for plane, values in zip(current, f + g, strict=True):
         layout.cell(plane).copy_(values)
-    step.fill_halos(current, params)
     for _ in range(steps):
         step(current, spare, params)
         current, spare = spare, current
