@@ -6,7 +6,7 @@ defaults:
   - flow: rayleigh_benard
   - _self_
 
-threads: 1        # torch intra-op threads of the solver (2 is faster only on idle cores)
+threads: auto     # torch threads of the solver; auto: the cores idle at the start (load average)
 progress: true    # the tqdm bar, in free-fall time
 debug: false      # show tracebacks of config and recording errors
 

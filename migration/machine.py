@@ -24,6 +24,13 @@ def threads_per_job(launcher: DictConfig) -> str:
     return str(max(cpus // max(jobs, 1), 1))
 
 
+def idle_cores() -> int:
+    """The CPUs this process may use less those busy now (the 1-minute load average, rounded
+    down), at least 1: the threads a solver should take to be fastest without crowding."""
+    cpus = len(os.sched_getaffinity(0))
+    return max(1, cpus - int(os.getloadavg()[0]))
+
+
 def cpp_compiler_found() -> bool:
     """Whether Inductor, torch.compile's CPU backend, finds the C++ compiler it builds with."""
     from torch._inductor.cpp_builder import get_cpp_compiler

@@ -29,6 +29,7 @@ from migration.flows.rayleigh_benard import (
     metadata_path,
 )
 from migration.hydra_start import undo_start
+from migration.machine import idle_cores
 
 # --------------------------------------------------------------------------------- app
 register_flows()  # flow=rayleigh_benard, the recorded flow's schema (migration.cases)
@@ -51,10 +52,11 @@ def check_app(config: DictConfig) -> RecordedRayleighBenardConfig:
     any work; a bad value is a :class:`ConfigError` naming it."""
     threads = config.get("threads")
     require(
-        isinstance(threads, int) and not isinstance(threads, bool) and 1 <= threads <= 1024,
+        threads == "auto"
+        or (isinstance(threads, int) and not isinstance(threads, bool) and 1 <= threads <= 1024),
         "threads",
         threads,
-        "an integer in 1..1024",
+        "auto or an integer in 1..1024",
     )
     for name in ("progress", "debug"):
         value = config.get(name)
@@ -76,7 +78,9 @@ def main(config: DictConfig) -> None:
     debug = config.get("debug") is True
     try:
         cfg = check_app(config)
-        torch.set_num_threads(config.threads)
+        threads = idle_cores() if config.threads == "auto" else config.threads
+        torch.set_num_threads(threads)
+        print(f"solver threads: {threads}", file=sys.stderr)
         started = time.perf_counter()
         path = ensure_recording(cfg, progress=config.progress)
         found_s = time.perf_counter() - started

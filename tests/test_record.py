@@ -31,9 +31,9 @@ def test_record_app_refuses_a_bad_value_by_name(tmp_path):
 @pytest.mark.parametrize(
     "override, message",
     [
-        ("threads=0", "threads=0 is not allowed: an integer in 1..1024"),
-        ("threads=1025", "threads=1025 is not allowed: an integer in 1..1024"),
-        ("threads=abc", "threads='abc' is not allowed: an integer in 1..1024"),
+        ("threads=0", "threads=0 is not allowed: auto or an integer in 1..1024"),
+        ("threads=1025", "threads=1025 is not allowed: auto or an integer in 1..1024"),
+        ("threads=abc", "threads='abc' is not allowed: auto or an integer in 1..1024"),
         ("progress=maybe", "progress='maybe' is not allowed: true or false"),
         ("progress=1", "progress=1 is not allowed: true or false"),
         ("debug=yes", "debug='yes' is not allowed: true or false"),
