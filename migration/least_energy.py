@@ -1,27 +1,29 @@
 """The least propulsion energy from a start to the goal by a time T, by direct shooting.
 
-The problem (the agent's own discrete kinematics, :meth:`MigrationEnv.advance_state`):
+The problem, in the agent's own discrete kinematics (:class:`MigrationEnv`):
 
-    minimise   E = sum_k dt 1/2 |u_propel,k|^2           (k = 0 .. j - 1, j <= K = T / dt)
-    subject to x_{k+1} = step(x_k, t_k, u_propel,k)     (the environment's own step)
-               |u_propel,k,i| <= propel_max             (each component, as the agent)
-               x_k inside the domain                     (k = 1 .. j)
-               |x_j - goal| < delta_0                   (arrival at step j, by step K)
+    minimise   E = sum_k dt 1/2 |u_propel,k|^2          (k = 0 .. K - 1, K = T / dt)
+    subject to x_{k+1} = x_k + dt (u_fluid(x_k, t_k) + u_propel,k)    (explicit Euler)
+               |u_propel,k,i| <= propel_max            (each component, the agent's bound)
+               x_k inside the domain                    (k = 1 .. K)
+               |x_K - goal| < delta_0                  (arrival by step K)
 
-The unknowns are the actions ``a_k = u_propel,k / propel_max`` in [-1, 1]. The flow is a
-differentiable torch module (the double gyre analytically, a recording through its space-time
-interpolation), so the gradient of the cost with respect to every action comes from autograd
-through the rollout. The constraints enter as quadratic penalties whose weight grows
-geometrically over the iterations (a penalty continuation); the arrival step ``j`` is the one of
-least penalised cost along each trajectory (a hard minimum over the steps: arriving earlier is
-allowed). Adam moves the actions, which are then projected back into the box [-1, 1]. What is
-reported is never the penalised cost: each iteration's rollout is judged by the environment's
-own rule (the first step it counts as arrival, no step outside before it), and the least energy
-of a rollout so judged feasible is kept, per restart.
+The unknowns are the actions ``a_k = u_propel,k / propel_max = sin(z_k)``: the bound holds by
+construction. The flow is a differentiable torch module (the double gyre analytically, a
+recording through its space-time interpolation), so autograd gives the gradient of the cost in
+every ``z_k`` through the whole rollout. The goal and the walls are inequality constraints of
+an augmented Lagrangian (:func:`augmented`; the multipliers are updated and the penalty
+stiffened every ``inner`` iterations), minimised by a limited-memory BFGS of its own for every
+agent of the batch (:class:`Memory`, :func:`line_search`). What is reported is never the
+penalised cost: every rollout is judged by the environment's rule (the first step that ends
+within delta_0 of the goal, no step outside the domain before it, so an earlier arrival counts
+there), and the least energy of a rollout so judged feasible is kept, per restart
+(:class:`Best`).
 
 Many problems (test episodes, arrival times) and many initial guesses per problem are one batch
-of ``problems x restarts`` agents: one rollout and one backward pass per iteration serve them
-all. Adam is elementwise, so the restarts do not interact.
+of ``restarts x problems`` agents: one rollout and one backward pass per line-search trial
+serve them all, and every agent keeps its own curvature pairs and step lengths, so the
+restarts do not interact.
 """
 
 from __future__ import annotations
@@ -413,32 +415,29 @@ def shoot(
 ) -> Rollout:
     """Roll the B agents of ``env`` through ``actions`` ``[B, K, 2]``, differentiably in the
     actions, with the environment's kinematics (:class:`MigrationEnv`: ``u_agent = u_fluid +
-    u_propel``, explicit Euler; ``tests/test_least_energy.py`` holds the two equal to the bit),
-    and the penalty of arriving at step ``horizon[b]``: the squared miss of the goal,
-    ``(|x_K - goal| - (1 - margin) delta_0)_+^2``, plus the squared distances outside the
-    domain (shrunk by ``margin delta_0``) summed over steps 1..K, in units of ``delta_0^2``."""
+    u_propel``, explicit Euler; ``tests/test_least_energy.py`` holds the positions equal to
+    the bit), and the constraints of arriving at step ``horizon[b]`` in units of delta_0: the
+    miss of the goal, ``|x_K - goal| / delta_0 - (1 - margin)``, and the distances past the
+    walls of the domain shrunk by ``margin delta_0`` at steps 1..K (each <= 0 to hold)."""
     task = env.task
     radius = task.arrival_radius
     inset = margin * radius
     state = env.release_state()
     pos, goal = state["position"], state["goal"]  # [B, 2]
     offset, t = state["flow_time_offset"], state["time"]  # [B, 1]: flow time offset + t
-    energy = torch.zeros_like(t[:, 0])  # E_propel so far [B]
-    at_horizon = torch.zeros_like(pos)  # x_K of each agent [B, 2]
-    energies, positions = [], []
+    u_propel = task.propel_max * actions.clamp(-1.0, 1.0)  # [B, K, 2]
+    # E_propel after each step [B, K]
+    energy_k = (task.dt * (0.5 * u_propel.square().sum(-1))).cumsum(1)
+    positions = []
     for k in range(actions.shape[1]):
         u_fluid = env.flow.velocity(pos, (offset + t).squeeze(-1))  # [B, 2]
-        u_propel = task.propel_max * actions[:, k].clamp(-1.0, 1.0)  # [B, 2]
-        pos = pos + task.dt * (u_fluid + u_propel)  # dx/dt = u_agent, explicit Euler
+        pos = pos + task.dt * (u_fluid + u_propel[:, k])  # dx/dt = u_agent, explicit Euler
         t = t + task.dt
-        energy = energy + task.dt * (0.5 * u_propel.square().sum(-1))
-        at_horizon = torch.where((horizon == k + 1)[:, None], pos, at_horizon)
-        energies.append(energy)
         positions.append(pos)
     path = torch.stack(positions, 1)  # [B, K, 2]
     walls = torch.cat([inset - path, path - (env.domain - inset)], -1) / radius  # [B, K, 4]
     counted = torch.arange(1, path.shape[1] + 1, device=path.device)[None] <= horizon[:, None]
-    energy_k = torch.stack(energies, 1)  # [B, K]
+    at_horizon = path.gather(1, (horizon - 1)[:, None, None].expand(-1, 1, 2))[:, 0]  # [B, 2]
     distance = (path.detach() - goal[:, None]).norm(dim=-1)  # [B, K]
     detached = path.detach()
     left = ~env.flow.inside(detached.reshape(-1, 2)).view(detached.shape[:2])

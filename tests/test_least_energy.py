@@ -28,7 +28,8 @@ def uniform_env(current, propel_max=1.0):
     return MigrationEnv(flow, task, num_agents=1)
 
 
-def test_the_rollout_is_the_environments_own_step_to_the_bit():
+def test_the_rollout_is_the_environments_own_step():
+    """Positions to the bit; the energy summed in another order, to float32 rounding."""
     env = MigrationEnv(DoubleGyre(), TaskParams(), num_agents=3)
     actions = 2 * torch.rand(3, 20, 2, generator=torch.Generator().manual_seed(0)) - 1
     rollout = shoot(env, actions, torch.full((3,), 20), margin=0.0)
@@ -36,7 +37,7 @@ def test_the_rollout_is_the_environments_own_step_to_the_bit():
     for k in range(20):
         state = env.advance_state(state, actions[:, k])
         distance = (state["position"] - state["goal"]).norm(dim=-1)
-        assert torch.equal(rollout.energy[:, k], state["E_propel"][:, 0])
+        torch.testing.assert_close(rollout.energy[:, k], state["E_propel"][:, 0])
         assert torch.equal(rollout.distance[:, k], distance)
 
 
