@@ -23,6 +23,7 @@ does not decide it.
 from __future__ import annotations
 
 import argparse
+import statistics
 import time
 from collections.abc import Callable
 
@@ -190,43 +191,9 @@ MAX_NODES_ACROSS = 1_000_000
 STATES_HELD = 7
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m migration.bench lbm", description=__doc__)
-    parser.add_argument("--json", type=output_file, help="write the records to this file")
-    parser.add_argument(
-        "--threads", type=thread_count, default=None, help="torch threads (default: all)"
-    )
-    across = int_in(1, MAX_NODES_ACROSS)
-    parser.add_argument("--nx", type=across, help=f"nodes across (default {DEFAULTS['nx']})")
-    parser.add_argument("--ny", type=across, help=f"nodes up (default {DEFAULTS['ny']})")
-    parser.add_argument(
-        "--steps", type=positive_int, help=f"steps timed (default {DEFAULTS['steps']})"
-    )
-    parser.add_argument("--dtype", choices=sorted(DTYPES), default="float32")
-    parser.add_argument("--device", type=torch_device, default="cpu")
-    parser.add_argument("--no-eager", action="store_true", help="skip the eager step")
-    parser.add_argument(
-        "--quick",
-        action="store_true",
-        help="the eager step only, and where not given a 64 x 32 lattice and "
-        f"{QUICK['steps']} steps",
-    )
-    args = parser.parse_args(argv)
-    preset = QUICK if args.quick else DEFAULTS  # an option given on the command line wins
-    for name, value in preset.items():
-        if getattr(args, name) is None:
-            setattr(args, name, value)
-    itemsize = torch.empty((), dtype=DTYPES[args.dtype]).element_size()
-    need = STATES_HELD * POPULATIONS_PER_NODE * (args.nx + 2) * (args.ny + 2) * itemsize
-    need += 0 if args.quick else 2 << 30  # the two buffers of the copy of 1 GiB
-    have = memory_bytes(args.device)
-    if need > 0.8 * have:
-        parser.error(
-            f"argument --nx, --ny: {args.nx} x {args.ny} is not allowed: a lattice that fits "
-            f"in memory: {need / 2**30:.3g} GiB asked, {have / 2**30:.3g} GiB here"
-        )
-    if args.threads:
-        torch.set_num_threads(args.threads)
+def _measure(args: argparse.Namespace, itemsize: int) -> tuple[list[Record], str, float, int]:
+    """One run of every figure: (records, the tightest bound's name, FLOPs per node, bytes of
+    a state)."""
     device, dtype = torch.device(args.device), DTYPES[args.dtype]
     shape = (args.ny, args.nx)
     layout = PaddedLayout(args.ny, args.nx, itemsize)
@@ -270,11 +237,76 @@ def main(argv: list[str] | None = None) -> None:
         eager_step = fused_stepper(layout, dtype, device, compiled=False)
         eager = fused_mlups(eager_step, layout, dtype, device, eager_steps)
         records.append(Record(f"lbm_step_eager_{size}", eager, "MLUPS", bound))
+    return records, tightest, flops, state_bytes
+
+
+def _median_records(runs: list[list[Record]]) -> list[Record]:
+    """Per figure, the median value and the median limit over the runs (same names, same
+    order: a run's tightest bound may differ, so its name is the first run's)."""
+    merged = []
+    for same in zip(*runs, strict=True):
+        limits = [r.limit for r in same if r.limit]
+        merged.append(
+            Record(
+                same[0].name,
+                statistics.median(r.value for r in same),
+                same[0].unit,
+                statistics.median(limits) if limits else None,
+            )
+        )
+    return merged
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m migration.bench lbm", description=__doc__)
+    parser.add_argument("--json", type=output_file, help="write the records to this file")
+    parser.add_argument(
+        "--threads", type=thread_count, default=None, help="torch threads (default: all)"
+    )
+    across = int_in(1, MAX_NODES_ACROSS)
+    parser.add_argument("--nx", type=across, help=f"nodes across (default {DEFAULTS['nx']})")
+    parser.add_argument("--ny", type=across, help=f"nodes up (default {DEFAULTS['ny']})")
+    parser.add_argument(
+        "--steps", type=positive_int, help=f"steps timed (default {DEFAULTS['steps']})"
+    )
+    parser.add_argument("--dtype", choices=sorted(DTYPES), default="float32")
+    parser.add_argument("--device", type=torch_device, default="cpu")
+    parser.add_argument("--no-eager", action="store_true", help="skip the eager step")
+    parser.add_argument(
+        "--runs", type=positive_int, default=1, help="repeat every figure, report the medians"
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="the eager step only, and where not given a 64 x 32 lattice and "
+        f"{QUICK['steps']} steps",
+    )
+    args = parser.parse_args(argv)
+    preset = QUICK if args.quick else DEFAULTS  # an option given on the command line wins
+    for name, value in preset.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
+    itemsize = torch.empty((), dtype=DTYPES[args.dtype]).element_size()
+    need = STATES_HELD * POPULATIONS_PER_NODE * (args.nx + 2) * (args.ny + 2) * itemsize
+    need += 0 if args.quick else 2 << 30  # the two buffers of the copy of 1 GiB
+    have = memory_bytes(args.device)
+    if need > 0.8 * have:
+        parser.error(
+            f"argument --nx, --ny: {args.nx} x {args.ny} is not allowed: a lattice that fits "
+            f"in memory: {need / 2**30:.3g} GiB asked, {have / 2**30:.3g} GiB here"
+        )
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    runs = [_measure(args, itemsize) for _ in range(args.runs)]
+    records, tightest, flops, state_bytes = runs[0]
+    if args.runs > 1:
+        records = _median_records([run[0] for run in runs])
     print(
-        f"threads: {torch.get_num_threads()}, device: {device}; limit = the tightest bound, "
+        f"threads: {torch.get_num_threads()}, device: {args.device}; limit = the tightest bound, "
         f"{tightest}: bandwidth = copy bandwidth on a {state_bytes / 2**20:.1f} MiB "
-        f"state-sized buffer / {bytes_per_node} B per node update; arithmetic = torch.mm's "
-        f"float32 rate / {flops:.0f} FLOPs per node update"
+        f"state-sized buffer / {POPULATIONS_PER_NODE * 2 * itemsize} B per node update; "
+        f"arithmetic = torch.mm's float32 rate / {flops:.0f} FLOPs per node update"
+        + (f"; each figure the median of {args.runs} runs" if args.runs > 1 else "")
     )
     emit(records, args.json, command_line("lbm", argv))
 

@@ -20,6 +20,7 @@ from migration.bench.arguments import output_file, positive_ints, seeds
         (lbm, ["--steps", "0"], "--steps"),
         (lbm, ["--threads", "0"], "--threads"),
         (lbm, ["--device", "gpu"], "--device"),
+        (lbm, ["--runs", "0"], "--runs"),
         (lbm, ["--device", "cuda:x"], "--device"),
         (lbm, ["--nx", "1000001"], "--nx"),
         (lbm, ["--nx", "200000", "--ny", "200000"], "--nx, --ny"),  # a lattice beyond memory
