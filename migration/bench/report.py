@@ -71,14 +71,13 @@ SUITES = (
     Suite(
         "lbm",
         "Lattice Boltzmann step",
-        "Million lattice-node updates per second (MLUPS) of the Rayleigh-Benard D2Q9 + D2Q5 "
-        "step on 512 x 256 nodes in float32: the solver's fused step compiled "
-        "(`lbm_step_compiled_...`), the readable reference step compiled and the fused step "
-        "eager. Their limit is the bandwidth bound: the rate of `dst.copy_(src)` on a buffer of "
-        "one lattice state (reads and writes counted) over the 112 B a node update must move "
-        "(14 populations read and written; the side masks not counted). Each figure is the best "
-        "of 10 rounds. All cores unless `--threads`; `taskset -c 1 ... --threads 1` measures "
-        "one thread on one core.",
+        "MLUPS of the Rayleigh-Benard D2Q9 + D2Q5 step on 512 x 256 nodes in float32: the "
+        "solver's step compiled (`lbm_step_compiled_...`), the reference step compiled, the "
+        "solver's step eager. Limit: the tightest bound (`tightest_bound_...`) of bandwidth "
+        "(`dst.copy_(src)` on a state-sized buffer over the 112 B a node update moves) and "
+        "arithmetic (`torch.mm`'s float32 rate over the FLOPs of a node update as written: its "
+        "adds, subtracts, multiplies, divides). 1 GiB: a lattice beyond the caches. Best of 10 "
+        "rounds, all cores unless `--threads`; `--runs N`: medians of N runs.",
     ),
     Suite(
         "sac",
@@ -102,24 +101,16 @@ SUITES = (
         "train",
         "Time to the bar",
         "Seconds from launching `python -m migration.train` with the defaults to the first "
-        "evaluation whose policy meets the bar (`solved`) on the validation set, for seeds 0-4 "
-        "one after the other, with the frames and updates of that policy, its `validation/...` "
-        "figures, and those of the final evaluation on the held-out test set (`test/...`, of "
-        "its episode from the paper's start `paper_start/...`, and of its releases over one "
-        "period `test_phases/...`; `meets_bar` 1 or 0), how many policies were screened "
-        "before it (`policies_screened`) and how many of its 20 nearest snapshots also met "
-        "the bar (`neighbours_meeting_bar`); `train/seeds_meeting_bar_on_test` has the number "
-        "of seeds as its limit (docs/evaluation.md). A warm-up training of one batch "
-        "first puts the compiled update into the compile cache (`train/warmup_s`), as the "
-        "first training of a config on a machine does for every later one; `--cold` leaves it "
-        "out, so that the first seed pays the compile. Each seed's time is split into "
-        "`startup_s` (launch to the loop) and the loop's phases (`collect_s`, `update_s`, "
-        "`eval_s`, `checkpoint_s`, `log_s`), each with the seed's total as its limit. A seed "
-        "that never meets the bar (within `train.total_frames` or `--budget`) is null, and so "
-        "is the median once half the seeds never met it; `train/seeds_solved` has the number "
-        "of seeds as its limit. The updates to the bar are the training's own, the same in "
-        "every run of a seed on a CPU with the same vector instructions and thread count; the "
-        "seconds are the machine's.",
+        "evaluation whose policy meets the bar (`solved`) on the validation set, seeds 0-4 one "
+        "after the other: that policy's frames, updates and `validation/...` figures, its final "
+        "evaluation on the held-out test set (`test/...`, `paper_start/...`, `test_phases/...`; "
+        "`meets_bar` 1 or 0), the policies screened before it and how many of its 20 nearest "
+        "snapshots also met the bar (docs/evaluation.md). A warm-up of one batch first fills the "
+        "compile cache (`train/warmup_s`; `--cold` leaves it out). Each seed's time splits into "
+        "`startup_s` and the loop's phases, with the seed's total as their limit. A seed that "
+        "never meets the bar is null, and so is the median once half of them are. Updates are "
+        "the same in every run of a seed on a CPU with the same vector instructions and "
+        "threads; the seconds are the machine's.",
         "--seeds 0-4",
     ),
     Suite(

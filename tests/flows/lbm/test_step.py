@@ -9,6 +9,7 @@ from migration.flows.lbm import (
     LatticeUnits,
 )
 from migration.flows.lbm.layout import PaddedLayout
+from migration.flows.lbm.stencils import D2Q5, D2Q9
 from migration.flows.lbm.step import (
     StepParameters,
     fused_stepper,
@@ -62,3 +63,30 @@ def test_compiled_step_matches_eager():
     compiled = _run_fused(True, f, g, params, layout, steps=10)
     for a, b in zip(compiled, eager, strict=True):
         torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
+
+
+def _mirrored(f, g):
+    """The state mirrored up-down (``y -> H - y``, ``c_y -> -c_y``) with ``T -> -T``: the
+    Boussinesq cell's own symmetry, hot bottom and cold top exchanged twice."""
+    flow_image = [D2Q9.velocities.index((cx, -cy)) for cx, cy in D2Q9.velocities]
+    heat_image = [D2Q5.velocities.index((cx, -cy)) for cx, cy in D2Q5.velocities]
+    return (
+        [f[flow_image[i]].flip(0) for i in range(D2Q9.q)],
+        [-g[heat_image[i]].flip(0) for i in range(D2Q5.q)],
+    )
+
+
+def test_the_step_keeps_the_up_down_symmetry_of_the_cell():
+    """A state and its mirror image stay each other's image: the walls, the forcing and the
+    collisions treat the hot bottom and the cold top alike (to round-off)."""
+    shape = (10, 12)
+    units = LatticeUnits(ra=1e6, pr=0.71, resolution=shape[0], mach=0.2)
+    params = StepParameters.from_units(units).as_tensor(torch.float64, "cpu")
+    f, g = _moving_state(shape, torch.float64, seed=5)
+    f_image, g_image = _mirrored(f, g)
+    for _ in range(40):
+        f, g = lbm_step(f, g, params)
+        f_image, g_image = lbm_step(f_image, g_image, params)
+    f_back, g_back = _mirrored(f_image, g_image)
+    for a, b in zip([*f, *g], [*f_back, *g_back], strict=True):
+        torch.testing.assert_close(a, b, atol=1e-13, rtol=0)
