@@ -41,7 +41,7 @@ from migration.cases import cases
 from migration.checkpoint import load_checkpoint
 from migration.checks import ConfigError, require
 from migration.envs import MigrationEnv
-from migration.logs import PHASES, read_episodes, read_evaluations
+from migration.logs import PHASES, read_episodes, read_evaluations, read_failures
 from migration.metrics import (
     Evaluation,
     add_pair_metrics,
@@ -251,7 +251,7 @@ def write_evaluation(
     case = cases()[cfg.flow.name]
     if case.figures is not None:
         episodes = read_episodes(run.episodes_csv) if run.episodes_csv.is_file() else None
-        case.figures(out, evaluation, episodes)
+        case.figures(out, evaluation, episodes, read_failures(run.failures_pt))
     return metrics
 
 

@@ -1,12 +1,14 @@
 """The logs of a training run: ``episodes.csv`` and ``evaluations.csv`` (written atomically,
-read back up to a checkpoint when a run resumes) and the cutting of TensorBoard event files back
-to a checkpoint. Where they lie is :class:`migration.run_folder.RunFolder`'s."""
+read back up to a checkpoint when a run resumes), ``failures.pt`` (the paths of the first
+validation releases that failed) and the cutting of TensorBoard event files back to a
+checkpoint. Where they lie is :class:`migration.run_folder.RunFolder`'s."""
 
 from __future__ import annotations
 
 import csv
 import io
 import math
+import pickle
 from pathlib import Path
 from typing import Any
 
@@ -14,9 +16,56 @@ import numpy as np
 import torch
 from tensordict import TensorDictBase
 
-from migration.atomic import write_atomic, write_text_atomic
+from migration.atomic import save_torch_atomic, write_atomic, write_text_atomic
 from migration.checks import DamagedFileError, one_line
 from migration.envs import ARRIVED, OUTCOME_NAMES
+
+# ------------------------------------------------------------------------------ failures.pt
+FAILURES_KEPT = 2  # the failed releases Fig-RB-training draws as insets
+
+
+def keep_failures(path: Path, evaluations: list, frames: list[int]) -> None:
+    """Add to ``failures.pt`` the failed episodes of ``evaluations`` (validation evaluations
+    of policies after ``frames`` frames, in update order) until it holds
+    :data:`FAILURES_KEPT`: each its ``frames``, ``episode``, ``outcome``, ``release_time`` and
+    ``position`` ``[K+1, 2]``. The first failures of training are kept, as the paper's
+    Fig-RB-training shows; an episode already kept (an evaluation repeated by a resumed run) is
+    not kept twice."""
+    kept = read_failures(path)
+    seen = {(f["frames"], f["episode"]) for f in kept}
+    for evaluation, frame in zip(evaluations, frames, strict=True):
+        for i, episode in enumerate(evaluation.smart):
+            if len(kept) < FAILURES_KEPT and not episode["arrived"] and (frame, i) not in seen:
+                kept.append(
+                    {
+                        "frames": int(frame),
+                        "episode": i,
+                        "outcome": episode["outcome"],
+                        "release_time": float(episode["release_time"]),
+                        "position": episode["position"].detach().cpu().clone(),
+                    }
+                )
+                seen.add((frame, i))
+                save_torch_atomic(path, {"failures": kept})
+
+
+def read_failures(path: Path) -> list[dict[str, Any]]:
+    """The failures kept in ``failures.pt`` (:func:`keep_failures`); none where there is no
+    file. A file that does not load or holds anything else is a :class:`DamagedFileError`."""
+    if not path.is_file():
+        return []
+    try:
+        data = torch.load(path, weights_only=True)
+        failures = data["failures"]
+        ok = isinstance(failures, list) and all(
+            isinstance(f, dict) and isinstance(f.get("position"), torch.Tensor) for f in failures
+        )
+    except (OSError, RuntimeError, KeyError, TypeError, EOFError, pickle.UnpicklingError) as error:
+        raise DamagedFileError(f"{path} is damaged ({one_line(error)})") from None
+    if not ok:
+        raise DamagedFileError(f"{path} is damaged: not a list of failed episodes")
+    return failures
+
 
 # ------------------------------------------------------------------------------ episodes.csv
 EPISODE_COLUMNS = ("frame", "return", "outcome", "arrival_time", "E_propel", "released_at_start")

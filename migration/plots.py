@@ -74,9 +74,10 @@ def _temperature_and_vectors(ax, flow: Flow, t: float, vmax: float):
     return contours
 
 
-def snapshot_times(arrival: float) -> list[float]:
-    """Four instants along a trajectory, the paper's 2.2, 4.2, 6.7, 8.2 rescaled to ``arrival``."""
-    return [arrival * f / 8.2 for f in (2.2, 4.2, 6.7, 8.2)]
+def snapshot_times(arrival: float, paper: tuple[float, ...] = (2.2, 4.2, 6.7, 8.2)) -> list[float]:
+    """Instants along a trajectory: the paper's (by default the double gyre's 2.2, 4.2, 6.7,
+    8.2, of its arrival at 8.2) rescaled from the paper's arrival, the last, to ``arrival``."""
+    return [arrival * f / paper[-1] for f in paper]
 
 
 def _index_at(traj: Trajectory, t: float) -> int:

@@ -6,6 +6,7 @@ A run folder (Hydra's output folder of ``python -m migration.train``) holds::
     tensorboard/              TensorBoard event files (episode/*, train/*, eval/* scalars)
     episodes.csv              one row per finished training episode
     evaluations.csv           one row per periodic evaluation of the deterministic policy
+    failures.pt               the paths of the first validation releases that failed
     checkpoints/last.pt       the training state (with buffer-<frames>-<id>/, its replay buffer)
     checkpoints/best.pt       the policy of the best evaluation return (the paper's choice)
     checkpoints/solved.pt     the first policy whose evaluation met the `solved` bar
@@ -54,6 +55,7 @@ class RunFolder:
         self.last = self.checkpoints / LAST  # the training state
         self.episodes_csv = self.root / "episodes.csv"
         self.evaluations_csv = self.root / "evaluations.csv"
+        self.failures_pt = self.root / "failures.pt"  # the first failed validation releases
         self.failed_json = self.root / "failed.json"  # why a job of a sweep failed
         self.tensorboard = self.root  # TorchRL's logger adds the "tensorboard/" folder itself
         self.tensorboard_events = self.root / "tensorboard"

@@ -44,7 +44,7 @@ from migration.atomic import write_json_atomic, write_text_atomic
 from migration.checks import ConfigError, DamagedFileError, one_line, require
 from migration.evaluate import evaluate_run
 from migration.hydra_start import undo_start
-from migration.logs import PHASES, EpisodeLog, EvaluationLog
+from migration.logs import PHASES, EpisodeLog, EvaluationLog, keep_failures
 from migration.metrics import is_solved
 from migration.persistence import TrainingState, resumed_config
 from migration.rollouts import evaluate_snapshots
@@ -243,6 +243,7 @@ def evaluate_and_keep_best(
         eval_env(len(policies)), state.actor, [policy.parameters for policy in policies]
     )
     clock.lap("eval")
+    keep_failures(run.failures_pt, evaluations, [policy.frames for policy in policies])
     for policy, evaluation in zip(policies, evaluations, strict=True):
         metrics = evaluation.metrics
         solved = is_solved(metrics, cfg.solved)

@@ -30,9 +30,11 @@ class Case:
             (the task: start, goal, propulsion bound, time step, ...), and where the flow needs
             it ``eval`` (how many releases), ``solved`` (the bar) and ``train`` (how often to
             evaluate).
-        figures: ``figures(out, evaluation, episodes) -> list[Path]`` draws the paper's
-            figures of an evaluation (:class:`migration.metrics.Evaluation`) into ``out``;
-            ``episodes`` are the training episodes (``logs.read_episodes``) or None.
+        figures: ``figures(out, evaluation, episodes, failures) -> list[Path]`` draws the
+            paper's figures of an evaluation (:class:`migration.metrics.Evaluation`) into
+            ``out``; ``episodes`` are the training episodes (``logs.read_episodes``) or None,
+            ``failures`` the first failed validation releases of training
+            (``logs.read_failures``).
     """
 
     name: str

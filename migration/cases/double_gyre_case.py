@@ -8,7 +8,7 @@ from migration.cases import Case
 from migration.flows.double_gyre import DoubleGyreConfig
 
 
-def figures(out: Path, evaluation, episodes: dict | None) -> list[Path]:
+def figures(out: Path, evaluation, episodes: dict | None, failures: list = ()) -> list[Path]:
     """Fig-DG_trajectory, -trajectory-compare, -energy-compare, _trajectory_with_prop_velocity
     of episode 0 (of the test set: the paper's start at flow time 0) and, given the training
     episodes (``logs.read_episodes``), Fig-DG-training."""

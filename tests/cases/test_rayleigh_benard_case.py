@@ -1,10 +1,13 @@
 """Training in the recorded Rayleigh-Benard flow through the real entry point, on a tiny
 recording made on first use."""
 
+import csv
 import json
 
 import pytest
 
+from migration.logs import read_failures
+from migration.run_folder import RunFolder
 from tests.conftest import TINY_TRAIN, reads_logged, run_in_process
 
 # A coarse Ra = 1e5 cell, recorded for 20 free-fall times after 5 of spin-up: seconds to make.
@@ -73,6 +76,17 @@ def test_training_validates_after_its_span_and_tests_on_a_second_recording(rb_ru
     assert (run_dir / "eval" / "Fig-RB-training.png").is_file()
 
 
+def test_the_first_failed_validation_releases_are_kept_for_the_training_figure(rb_run):
+    run_dir, _ = rb_run
+    with open(run_dir / "evaluations.csv") as file:
+        rates = [float(row["success_rate"]) for row in csv.DictReader(file)]
+    failures = read_failures(RunFolder(run_dir).failures_pt)
+    assert len(failures) == (min(2, sum(round(4 * (1 - r)) for r in rates)))
+    for failure in failures:
+        assert failure["outcome"] in ("left", "timeout")
+        assert failure["position"].shape[1] == 2 and failure["frames"] > 0
+
+
 def test_observing_temperature_in_a_flow_without_one_is_refused(tmp_path):
     result = run_in_process(
         "migration.train", "env.observe_temperature=true", f"hydra.run.dir={tmp_path}", timeout=60
@@ -92,3 +106,12 @@ def test_release_times_beyond_the_recording_are_refused(tmp_path):
     assert result.returncode == 2
     assert "env.release_time_span" in result.stderr, result.stderr[-2000:]
     assert not (tmp_path / "run").exists()
+
+
+def test_the_trajectory_figure_is_drawn_at_the_papers_times_scaled_to_the_arrival():
+    from migration.cases.rayleigh_benard_case import PAPER_TIMES
+    from migration.plots import snapshot_times
+
+    assert snapshot_times(65.0, PAPER_TIMES) == pytest.approx([15.0, 30.0, 45.0, 65.0])
+    assert snapshot_times(78.0, PAPER_TIMES) == pytest.approx([18.0, 36.0, 54.0, 78.0])
+    assert snapshot_times(8.2) == pytest.approx([2.2, 4.2, 6.7, 8.2])  # the double gyre's
