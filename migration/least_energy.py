@@ -47,13 +47,13 @@ class ShootingSettings:
     restarts: int = 16  # initial guesses per problem, the given ones included
     iterations: int = 200  # L-BFGS steps, one batched rollout and backward pass a trial each
     memory: int = 8  # curvature pairs L-BFGS keeps
-    # the augmented Lagrangian: the penalty's weight (a miss of one delta_0 against the most
-    # energy the bound allows), multiplied by penalty_growth after every `inner` iterations, at
-    # most penalty_end; the multipliers are updated then too
+    # the augmented Lagrangian: the penalty's weight (a miss of one delta_0 against the energy
+    # of the actions, sum 1/2 |a_k|^2), multiplied by penalty_growth after every `inner`
+    # iterations (None: a fifth of them), at most penalty_end; the multipliers updated then too
     penalty_start: float = 10.0
     penalty_growth: float = 2.0
     penalty_end: float = 100.0
-    inner: int = 20
+    inner: int | None = None
     margin: float = 1e-3  # the penalties aim this fraction of delta_0 inside every constraint
     modes: int = 4  # Fourier modes of a random initial guess
     agreement: float = 0.02  # restarts within this fraction of the best energy agree with it
@@ -66,7 +66,12 @@ class ShootingSettings:
         require(1 <= self.restarts <= 4096, "restarts", self.restarts, "an integer in 1..4096")
         require(1 <= self.iterations <= 100_000, "iterations", self.iterations, "1..100000")
         require(1 <= self.memory <= 100, "memory", self.memory, "an integer in 1..100")
-        require(1 <= self.inner <= 100_000, "inner", self.inner, "an integer in 1..100000")
+        require(
+            self.inner is None or 1 <= self.inner <= 100_000,
+            "inner",
+            self.inner,
+            "None or an integer in 1..100000",
+        )
         require(1 <= self.penalty_growth <= 100, "penalty_growth", self.penalty_growth, "1..100")
         require(
             0 < self.penalty_start <= self.penalty_end <= 1e12,
@@ -180,6 +185,7 @@ def least_energy(
     goal_multiplier = torch.zeros(batch, device=device)  # [B]
     wall_multiplier = torch.zeros(batch, longest, 4, device=device)  # [B, K, 4]
     weight = settings.penalty_start
+    inner = settings.inner or max(1, settings.iterations // 5)
 
     def evaluate(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The augmented Lagrangian of each agent ``[B]`` at ``z`` and its gradient ``[B, 2K]``;
@@ -206,7 +212,7 @@ def least_energy(
         z, cost, gradient, moved = line_search(evaluate, z, cost, gradient, direction)
         memory.add(moved, gradient)
         memory.forget(~moved.any(1))  # no decrease along its direction: steepest descent next
-        if (i + 1) % settings.inner == 0:  # the multipliers' update, then a stiffer penalty
+        if (i + 1) % inner == 0:  # the multipliers' update, then a stiffer penalty
             evaluate(z)  # the rollout at z itself
             rollout = evaluate.last
             goal_multiplier = (goal_multiplier + weight * rollout.goal_gap.detach()).clamp(min=0)

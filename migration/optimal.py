@@ -96,9 +96,11 @@ def optimal_run(
         arrived, result = test_set_optimum(test, evaluation, settings, progress)
         wall = time.perf_counter() - started
         episode = figure_episode(cfg, evaluation)
-        curve = energy_time_curve(test, evaluation, episode, settings, curve_points, progress)
         added = optimal_metrics(evaluation, arrived, result, settings, wall)
-        added["optimal"]["energy_time"] = curve
+        curve = None
+        if curve_points > 0:
+            curve = energy_time_curve(test, evaluation, episode, settings, curve_points, progress)
+            added["optimal"]["energy_time"] = curve
         metrics = json.loads(metrics_path.read_text())
         metrics.update(added)
         write_json_atomic(metrics_path, metrics)
@@ -275,14 +277,14 @@ def draw(
     evaluation: Evaluation,
     episode: int,
     optimum: dict[int, Trajectory | None],
-    curve: dict[str, Any],
+    curve: dict[str, Any] | None,
 ) -> list[Path]:
     """The three figures of the module docstring, of test episode ``episode``."""
     from migration import plots  # matplotlib is imported only where figures are drawn
 
     smart, naive = evaluation.smart[episode], evaluation.naive[episode]
     best = optimum.get(episode)
-    drawn = {"Fig-energy-time": figure_energy_time(curve)}
+    drawn = {} if curve is None else {"Fig-energy-time": figure_energy_time(curve)}
     if best is not None:
         drawn["Fig-optimal-trajectory"] = figure_three_paths(evaluation.flow, smart, naive, best)
         drawn["Fig-optimal-energy"] = figure_three_energies(smart, naive, best)
@@ -366,7 +368,7 @@ def figure_energy_time(curve: dict[str, Any]):
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.optimal", description=__doc__)
     parser.add_argument("run_dir", help="a training run folder, evaluated (holds eval/)")
-    defaults = ShootingSettings()
+    defaults = ShootingSettings()  # inner: a fifth of the iterations
     parser.add_argument(
         "--restarts",
         type=int_in(2, 4096),
@@ -382,9 +384,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument(
         "--curve-points",
-        type=int_in(2, 1000),
+        type=int_in(0, 1000),
         default=CURVE_POINTS,
-        help=f"arrival times of the energy-time curve (default {CURVE_POINTS})",
+        help=f"arrival times of the energy-time curve (default {CURVE_POINTS}; 0: no curve)",
     )
     parser.add_argument("--seed", type=seed, default=defaults.seed, help="seed of the guesses")
     parser.add_argument(
@@ -398,7 +400,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(1) from None
     optimal = added["optimal"]
-    curve = optimal["energy_time"]
+    curve = optimal.get("energy_time", {"shortest_feasible_T": "(no curve)"})
     print(f"{'E_optimal (median)':>28s}: {optimal['E_optimal_median']}")
     print(f"{'E_smart (median)':>28s}: {optimal['E_smart_median']}")
     print(f"{'E_naive (median)':>28s}: {optimal['E_naive_median']}")

@@ -1,15 +1,21 @@
-"""The least energy by direct shooting (migration.least_energy) against known optima, and the
-FTLE field (migration.flows.lyapunov) of the steady double gyre."""
+"""The least energy by direct shooting (migration.least_energy) against known optima, the
+command that adds it to a run (migration.optimal), and the FTLE field (migration.flows.lyapunov)
+of the steady double gyre."""
 
+import json
 import math
+import shutil
 
+import pytest
 import torch
 
+from migration import optimal
 from migration.agents.naive import naive_trajectories
 from migration.envs import MigrationEnv, TaskParams
 from migration.flows import DoubleGyre
 from migration.flows.lyapunov import ftle_field
 from migration.least_energy import ShootingSettings, least_energy, naive_guess, released, shoot
+from tests.conftest import run_in_process
 from tests.test_env import UniformFlow
 
 FAST = ShootingSettings(restarts=4, iterations=60)
@@ -80,8 +86,8 @@ def test_the_optimum_is_never_above_the_naive_agents_energy():
 
 def test_restarts_from_the_naive_control_and_at_random_agree_on_the_default_task():
     env = MigrationEnv(DoubleGyre(), TaskParams(), num_agents=1)  # the paper's task
-    steps = torch.tensor([100])
-    settings = ShootingSettings(restarts=6, iterations=80)
+    steps = torch.tensor([120])  # T = 12, about the trained agents' arrival
+    settings = ShootingSettings(restarts=4, iterations=200)
     result = least_energy(env, steps, settings, [naive_guess(env, steps)])
     from_naive = float(result.restart_energy[0, 0])
     from_random = float(result.restart_energy[0, 1:].nan_to_num(math.inf).min())
@@ -96,3 +102,30 @@ def test_at_eps_0_the_forward_ftle_ridge_is_the_separatrix_x_1():
     ridge = field.x[3:-3][inside.argmax(dim=1)]  # [rows]
     spacing = float(field.x[1] - field.x[0])
     assert float((ridge - 1.0).abs().max()) <= spacing
+
+
+def test_the_optimal_command_adds_the_gap_to_the_run_metrics(carried_run, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(carried_run, run)  # every episode arrives
+    result = run_in_process(
+        "migration.optimal", str(run), "--restarts", "2", "--iterations", "1", "--curve-points", "2"
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    metrics = json.loads((run / "eval" / "metrics.json").read_text())
+    optimal = metrics["optimal"]
+    assert len(optimal["episodes"]["E_optimal"]) == metrics["episodes"]
+    assert "episodes" in metrics and "optimality_gap" in metrics
+    for found, smart in zip(
+        optimal["episodes"]["E_optimal"], optimal["episodes"]["E_smart"], strict=True
+    ):  # the policy's own actions are a guess: the least energy is never above its energy
+        assert found is None or found <= smart * (1 + 1e-5)
+    assert len(optimal["energy_time"]["T"]) >= 2
+    assert (run / "eval" / "optimal.csv").is_file()
+
+
+def test_a_bad_argument_is_refused_by_name_before_any_work(capsys):
+    with pytest.raises(SystemExit):
+        optimal.main(["somewhere", "--iterations", "0"])
+    assert "argument --iterations: '0' is not allowed: an integer in 1..100000" in (
+        capsys.readouterr().err
+    )
