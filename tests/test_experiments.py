@@ -171,6 +171,18 @@ def test_evaluation_in_another_flow_is_marked_in_its_metrics(tiny_run):
     assert trained["flow"]["A"] == 0.1 and "evaluated_in" not in trained  # not overwritten
 
 
+def test_a_policy_is_evaluated_with_its_kinematics_integrated_more_finely(tiny_run):
+    result = run_in_process(
+        "migration.evaluate", str(tiny_run), "env.integrator=rk4", "env.substeps=4"
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    folder = tiny_run / "eval-env.integrator=rk4-env.substeps=4"
+    metrics = json.loads((folder / "metrics.json").read_text())
+    assert metrics["evaluated_in"] == {"env.integrator": "rk4", "env.substeps": 4}
+    trained = json.loads((tiny_run / "eval" / "metrics.json").read_text())
+    assert metrics["episodes"] == trained["episodes"]
+
+
 @pytest.mark.parametrize(
     "override, named",
     [
@@ -179,6 +191,9 @@ def test_evaluation_in_another_flow_is_marked_in_its_metrics(tiny_run):
         ("flow.A=-1", "flow.A"),
         ("flow.name=rayleigh_benard", "flow.name"),
         ("env.start=[1,1]", "env.start"),
+        ("env.dt=0.2", "env.dt"),  # the task is the run's; only its integration may change
+        ("env.substeps=0", "env.substeps"),
+        ("env.integrator=rk3", "env.integrator"),
         ("flow.A=0.1,0.2", "flow.A"),
     ],
 )
