@@ -4,6 +4,7 @@ of the steady double gyre."""
 
 import json
 import math
+import os
 import shutil
 
 import pytest
@@ -84,10 +85,14 @@ def test_the_optimum_is_never_above_the_naive_agents_energy():
         assert energy <= float(trajectory["E_propel"][-1])
 
 
+@pytest.mark.skipif(
+    os.environ.get("MIGRATION_SLOW_TESTS") != "1",
+    reason="1.5-5 minutes of optimisation on two cores: MIGRATION_SLOW_TESTS=1 runs it",
+)
 def test_restarts_from_the_naive_control_and_at_random_agree_on_the_default_task():
     env = MigrationEnv(DoubleGyre(), TaskParams(), num_agents=1)  # the paper's task
     steps = torch.tensor([120])  # T = 12, about the trained agents' arrival
-    settings = ShootingSettings(restarts=4, iterations=200)
+    settings = ShootingSettings(restarts=6, iterations=200)
     result = least_energy(env, steps, settings, [naive_guess(env, steps)])
     from_naive = float(result.restart_energy[0, 0])
     from_random = float(result.restart_energy[0, 1:].nan_to_num(math.inf).min())
