@@ -163,8 +163,9 @@ def energy_time_curve(
 ) -> dict[str, Any]:
     """The least energy of test episode ``episode`` against the arrival time T: ``points``
     arrival steps from a tenth of the episode's time limit to all of it (and the smart agent's
-    own, where it arrived), one batch; the shortest T found feasible on that grid, and the smart
-    and naive agents' points ``(T, E)``."""
+    own, where it arrived), one batch; its running minimum (arrival *by* T: a control found for
+    an earlier T serves every later one); the shortest T found feasible on that grid, and the
+    smart and naive agents' points ``(T, E)``."""
     task = test.task
     limit = math.floor(task.t_max / task.dt + 1e-6)
     grid = torch.linspace(max(1, limit // 10), limit, points).round().long()
@@ -192,10 +193,15 @@ def energy_time_curve(
         task.dt,
         [smart["release_time"]] * len(grid),
     )
+    by_time, least = [], math.inf  # the least found at any arrival time up to T
+    for e in energy:
+        least = min(least, math.inf if e is None else e)
+        by_time.append(None if math.isinf(least) else least)
     curve: dict[str, Any] = {
         "episode": episode,
         "T": times,
         "E_optimal": energy,
+        "E_optimal_by_T": by_time,
         "E_naive": [float(ep["E_propel"][-1]) for ep in naive],
         "restart_agreement": result.agreement.tolist(),
         "shortest_feasible_T": feasible[0] if feasible else None,
@@ -350,7 +356,9 @@ def figure_energy_time(curve: dict[str, Any]):
     fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
     pairs = [(t, e) for t, e in zip(curve["T"], curve["E_optimal"], strict=True) if e is not None]
     if pairs:
-        ax.plot(*zip(*pairs, strict=True), "o-", color="tab:red", label="least energy")
+        ax.plot(*zip(*pairs, strict=True), "o", color="tab:red", label="least energy, arrival at T")
+        by_time = [(t, e) for t, e in zip(curve["T"], curve["E_optimal_by_T"], strict=True) if e]
+        ax.step(*zip(*by_time, strict=True), where="post", color="tab:red", label="... by T")
     ax.plot(curve["T"], curve["E_naive"], "--", color="tab:gray", label="naive (unbounded)")
     if "smart" in curve:
         ax.plot(*curve["smart"], "s", color="tab:blue", ms=9, label="smart")
