@@ -356,6 +356,7 @@ def job_row(job: Job, swept: list[str]) -> dict[str, Any]:
         "status": "ok" if job.ok else "failed",
         **{key: job.overrides.get(key, "") for key in swept},
         **{key: metrics.get(key) for key in METRIC_COLUMNS},
+        "time_unit_free_fall": free_fall_time(metrics, 1.0),
         "arrival_time_median_free_fall": free_fall_time(
             metrics, metrics.get("arrival_time_median")
         ),
@@ -546,10 +547,10 @@ def difference_statements(table: list[dict[str, Any]]) -> str:
 
 def by_value_panels(rows: list[dict[str, Any]]) -> list[tuple[str, str, str]]:
     """The panels of Fig-sweep-by-value: ``(job column, group statistic, label)`` of the energy
-    ratio, the arrival time (in free-fall times where every finished job has it) and the
-    success."""
+    ratio, the arrival time (in free-fall times where every finished job's flow converts its
+    time unit to them, ``time_unit_free_fall``) and the success."""
     ok = [r for r in rows if r["status"] == "ok"]
-    if ok and all(r["arrival_time_median_free_fall"] is not None for r in ok):
+    if ok and all(r["time_unit_free_fall"] is not None for r in ok):  # whether or not they arrived
         arrival = ("arrival_time_median_free_fall", "arrival_time_free_fall_iqm", "free-fall times")
     else:
         arrival = ("arrival_time_median", "arrival_time_iqm", "the flow's time unit")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import yaml
 
-from migration.summarize import bootstrap_ci, iqm, main, summarize
+from migration.summarize import bootstrap_ci, by_value_panels, iqm, main, summarize
 
 
 def test_iqm_is_the_mean_of_the_middle_half():
@@ -288,5 +288,11 @@ def test_arrival_times_of_each_unit_are_compared_in_free_fall_times(tmp_path):
     rows = read_csv(sweep / "summary.csv")
     free_fall = [float(r["arrival_time_median_free_fall"]) for r in rows]
     assert free_fall == pytest.approx([70.0 * 0.1 / 3**0.5, 4.0])
+    assert [float(r["time_unit_free_fall"]) for r in rows] == pytest.approx([0.1 / 3**0.5, 1.0])
+    # the panel is in free-fall times where every flow converts, whether or not a job arrived
+    converts = {"status": "ok", "time_unit_free_fall": 1.0, "arrival_time_median_free_fall": None}
+    assert by_value_panels([converts])[1][0] == "arrival_time_median_free_fall"
+    other = {"status": "ok", "time_unit_free_fall": None, "arrival_time_median_free_fall": None}
+    assert by_value_panels([converts, other])[1][0] == "arrival_time_median"
     groups = {g["rb_unit"]: g for g in read_csv(sweep / "summary_by_value.csv")}
     assert float(groups["free_fall"]["arrival_time_free_fall_iqm"]) == pytest.approx(4.0)
