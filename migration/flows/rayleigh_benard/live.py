@@ -53,9 +53,17 @@ class LiveFlow(RecordedFlow):
         velocity_scale: ``k``, the free-fall velocity in the agent's velocity unit ``U / k``.
         stored_resolution: nodes across H of the fields the agents read (a divisor of the
             solver's resolution, as for a recording).
+        max_speed_ff: the observation's speed scale, free-fall units; None: the recording's
+            (:func:`recorded_max_speed`).
     """
 
-    def __init__(self, solver: RayleighBenardSolver, velocity_scale: float, stored_resolution: int):
+    def __init__(
+        self,
+        solver: RayleighBenardSolver,
+        velocity_scale: float,
+        stored_resolution: int,
+        max_speed_ff: float | None = None,
+    ):
         self.factor = solver.cfg.resolution // stored_resolution
         velocity, temperature = self._fields(solver)  # [2, ny, nx], [ny, nx]
         interval = float(solver.cfg.interval)
@@ -70,7 +78,9 @@ class LiveFlow(RecordedFlow):
         self.start_state = solver.state_dict()  # what a replica starts from
         self.count = 1  # snapshots taken; the buffers hold room for more
         self.clock = 0.0  # agent units: where an agent released now starts reading
-        self._max_speed_ff = recorded_max_speed(solver.cfg, self._max_speed_ff)
+        if max_speed_ff is None:
+            max_speed_ff = recorded_max_speed(solver.cfg, self._max_speed_ff)
+        self._max_speed_ff = max_speed_ff
 
     # --- Flow interface --------------------------------------------------------------------
     @property
@@ -88,10 +98,11 @@ class LiveFlow(RecordedFlow):
         self.clock += dt
 
     def replica(self) -> LiveFlow:
-        """A live flow of its own: a second solver from the same start state."""
+        """A live flow of its own: a second solver from the same start state, the same
+        observation scale."""
         solver = RayleighBenardSolver(self.solver.cfg)
         solver.load_state_dict(self.start_state)
-        flow = LiveFlow(solver, self.velocity_scale, self.stored_resolution)
+        flow = LiveFlow(solver, self.velocity_scale, self.stored_resolution, self._max_speed_ff)
         return flow.to(self.velocity_nodes.device)
 
     def velocity(self, pos: Tensor, t: Tensor) -> Tensor:

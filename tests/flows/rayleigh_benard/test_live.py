@@ -50,6 +50,7 @@ def test_a_replica_starts_from_the_same_state_and_leaves_the_original_alone(flow
     flow.velocity(POSITIONS, torch.full((3,), 0.5))
     other = flow.replica()
     assert other.count == 1 and flow.count == 7  # snapshots 0..6: 0.5 and the one after
+    assert other.max_speed == flow.max_speed == live.max_speed
     torch.testing.assert_close(
         other.velocity(POSITIONS, torch.full((3,), 0.5)),
         flow.velocity(POSITIONS, torch.full((3,), 0.5)),
