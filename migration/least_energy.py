@@ -1,9 +1,10 @@
 """The least propulsion energy from a start to the goal by a time T, by direct shooting.
 
-The problem, in the agent's own discrete kinematics (:class:`MigrationEnv`):
+The problem, in the agent's own discrete kinematics (:class:`MigrationEnv`,
+:func:`migration.envs.kinematics.integrate`: by default one explicit Euler step a decision):
 
     minimise   E = sum_k dt 1/2 |u_propel,k|^2          (k = 0 .. K - 1, K = T / dt)
-    subject to x_{k+1} = x_k + dt (u_fluid(x_k, t_k) + u_propel,k)    (explicit Euler)
+    subject to x_{k+1} = x_k + dt (u_fluid(x_k, t_k) + u_propel,k)    (u_propel,k held over dt)
                |u_propel,k,i| <= propel_max            (each component, the agent's bound)
                x_k inside the domain                    (k = 1 .. K)
                |x_K - goal| < delta_0                  (arrival by step K)
@@ -37,6 +38,7 @@ import torch
 
 from migration.agents.naive import episodes_of, naive_trajectories, trajectory_energies
 from migration.envs import MigrationEnv
+from migration.envs.kinematics import integrate
 from migration.metrics import Trajectory
 
 
@@ -420,11 +422,11 @@ def shoot(
     env: MigrationEnv, actions: torch.Tensor, horizon: torch.Tensor, margin: float
 ) -> Rollout:
     """Roll the B agents of ``env`` through ``actions`` ``[B, K, 2]``, differentiably in the
-    actions, with the environment's kinematics (:class:`MigrationEnv`: ``u_agent = u_fluid +
-    u_propel``, explicit Euler; ``tests/test_least_energy.py`` holds the positions equal to
-    the bit), and the constraints of arriving at step ``horizon[b]`` in units of delta_0: the
-    miss of the goal, ``|x_K - goal| / delta_0 - (1 - margin)``, and the distances past the
-    walls of the domain shrunk by ``margin delta_0`` at steps 1..K (each <= 0 to hold)."""
+    actions, with the environment's own kinematics (:func:`integrate`, its scheme and
+    sub-steps; ``tests/test_least_energy.py`` holds the positions equal to the bit), and the
+    constraints of arriving at step ``horizon[b]`` in units of delta_0: the miss of the goal,
+    ``|x_K - goal| / delta_0 - (1 - margin)``, and the distances past the walls of the domain
+    shrunk by ``margin delta_0`` at steps 1..K (each <= 0 to hold)."""
     task = env.task
     radius = task.arrival_radius
     inset = margin * radius
@@ -434,12 +436,21 @@ def shoot(
     u_propel = task.propel_max * actions.clamp(-1.0, 1.0)  # [B, K, 2]
     # E_propel after each step [B, K]
     energy_k = (task.dt * (0.5 * u_propel.square().sum(-1))).cumsum(1)
-    positions = []
+    positions, crossings = [], []
     for k in range(actions.shape[1]):
-        u_fluid = env.flow.velocity(pos, (offset + t).squeeze(-1))  # [B, 2]
-        pos = pos + task.dt * (u_fluid + u_propel[:, k])  # dx/dt = u_agent, explicit Euler
+        pos, _, crossed = integrate(  # dx/dt = u_fluid + u_propel over dt, as the agent moves
+            lambda x, flow_t: env.flow.velocity(x, flow_t.squeeze(-1)),
+            env.flow.inside,
+            pos,
+            offset + t,
+            u_propel[:, k],
+            task.dt,
+            task.integrator,
+            task.substeps,
+        )
         t = t + task.dt
         positions.append(pos)
+        crossings.append(crossed)
     path = torch.stack(positions, 1)  # [B, K, 2]
     walls = torch.cat([inset - path, path - (env.domain - inset)], -1) / radius  # [B, K, 4]
     counted = torch.arange(1, path.shape[1] + 1, device=path.device)[None] <= horizon[:, None]
@@ -447,6 +458,7 @@ def shoot(
     distance = (path.detach() - goal[:, None]).norm(dim=-1)  # [B, K]
     detached = path.detach()
     left = ~env.flow.inside(detached.reshape(-1, 2)).view(detached.shape[:2])
+    left |= torch.stack(crossings, 1)  # a wall crossed within a step, as the environment judges
     return Rollout(
         actions=actions.detach(),
         energy=energy_k.detach(),

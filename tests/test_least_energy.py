@@ -35,9 +35,11 @@ def uniform_env(current, propel_max=1.0):
     return MigrationEnv(flow, task, num_agents=1)
 
 
-def test_the_rollout_is_the_environments_own_step():
+@pytest.mark.parametrize(("integrator", "substeps"), [("euler", 1), ("rk4", 4)])
+def test_the_rollout_is_the_environments_own_step(integrator, substeps):
     """Positions to the bit; the energy summed in another order, to float32 rounding."""
-    env = MigrationEnv(DoubleGyre(), TaskParams(), num_agents=3)
+    task = TaskParams(integrator=integrator, substeps=substeps)
+    env = MigrationEnv(DoubleGyre(), task, num_agents=3)
     actions = 2 * torch.rand(3, 20, 2, generator=torch.Generator().manual_seed(0)) - 1
     rollout = shoot(env, actions, torch.full((3,), 20), margin=0.0)
     state = env.release_state()
