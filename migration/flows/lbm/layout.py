@@ -4,8 +4,9 @@ A plane holds the ``ny x nx`` nodes of one population row by row, inside a frame
 halo node on every side, so a row is ``stride = nx + 2`` values long. Flattened, the pull
 ``f_i(x) = f*_i(x - c_i)`` of every node in the cell is one contiguous slice of the plane,
 ``plane[start - (cy * stride + cx) : ... + span]``: a plain offset load, with no index
-arithmetic and no masks. The halo holds what the walls return (the step's
-``fill_halos``), so a pull that reaches beyond a wall reads the wall condition. The slice
+arithmetic and no masks. The halo holds what the walls return
+(:mod:`migration.flows.lbm.halo`), so a pull that reaches beyond a wall reads the wall
+condition. The slice
 that starts at the first node and ends at the last one also covers the halo columns
 between rows (2 of every ``stride`` values): the step computes values there too, and the
 halo fill overwrites them.
@@ -79,18 +80,6 @@ class PaddedLayout:
         """The ``[ny, nx]`` view of the cell nodes of ``plane`` ``[size]`` (writes go through)."""
         frame = plane[self.lead : self.size].view(self.ny + 2, self.stride)
         return frame[1:-1, 1:-1]
-
-    def row(self, plane: Tensor, r: int) -> Tensor:
-        """Row ``r`` of the frame of ``plane`` ``[size]`` (0: the bottom halo, ``ny + 1``: the
-        top one), ``[stride]``, a view."""
-        begin = self.lead + r * self.stride
-        return plane[begin : begin + self.stride]
-
-    def column(self, plane: Tensor, c: int) -> Tensor:
-        """Column ``c`` of the frame of ``plane`` over the cell rows (0: the left halo,
-        ``nx + 1``: the right one), ``[ny]``, a strided view."""
-        begin = self.lead + self.stride + c
-        return plane[begin : begin + self.ny * self.stride : self.stride]
 
     def new_plane(self, dtype: torch.dtype, device: torch.device | str) -> Tensor:
         """A zero plane ``[size]``."""
