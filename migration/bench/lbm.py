@@ -201,7 +201,6 @@ def _measure(args: argparse.Namespace, itemsize: int) -> tuple[list[Record], str
     state_bytes = POPULATIONS_PER_NODE * layout.size * itemsize
     bandwidth = copy_bandwidth(state_bytes, repeats=50, device=device)
     bandwidth_bound = bandwidth / bytes_per_node / 1e6
-    fused = fused_stepper(layout, dtype, device, compiled=not args.quick)
     flops = flops_per_node(layout, _parameters(shape, dtype, device))
     peak = matmul_peak(device, sizes=(256,) if args.quick else (512, 1024, 2048))
     arithmetic_bound = peak / flops / 1e6
@@ -227,6 +226,7 @@ def _measure(args: argparse.Namespace, itemsize: int) -> tuple[list[Record], str
     if not args.quick:  # the compiled steps compile first: left out of the quick form
         dram_bandwidth = copy_bandwidth(1 << 30, repeats=3, device=device)
         records.append(Record("copy_bandwidth_1GiB", dram_bandwidth / 1e9, "GB/s"))
+        fused = fused_stepper(layout, dtype, device)
         mlups = fused_mlups(fused, layout, dtype, device, args.steps)
         records.insert(0, Record(f"lbm_step_compiled_{size}", mlups, "MLUPS", bound))
         reference = compiled_step(shape, dtype, device)
