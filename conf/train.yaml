@@ -9,6 +9,9 @@ defaults:
 seed: 0
 device: cpu
 resume: null  # a run folder: continue it from checkpoints/last.pt
+# a sweep (-m) run again into its own hydra.sweep.dir (say it on the command line): a job whose
+# folder holds a finished run keeps it, one holding a checkpoint continues it, the others start
+resume_jobs: false
 
 train:
   # torch threads: MIGRATION_THREADS, which hydra.job.env_set below sets for each job from the

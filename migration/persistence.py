@@ -168,7 +168,7 @@ def discard_beyond_checkpoint(run: RunFolder, frames: int, live_buffer: Path) ->
 # (from the environment of the machine it runs on; a received run's threads are not its own).
 THREADS_DEFAULT = "${oc.decode:${oc.env:MIGRATION_THREADS,2}}"
 # Fields a run's config and its checkpoint's may differ in: what a resume may override.
-UNCOMPARED = ("resume", "debug", "train.total_frames", "train.threads")
+UNCOMPARED = ("resume", "resume_jobs", "debug", "train.total_frames", "train.threads")
 
 
 def stored_config(run: RunFolder) -> schema.TrainConfig:

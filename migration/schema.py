@@ -298,6 +298,9 @@ class TrainConfig:
     seed: int = 0
     device: str = "cpu"
     resume: str | None = None  # a run folder to continue from its last checkpoint
+    # in a sweep (-m) run again into its own hydra.sweep.dir: a job whose folder holds a
+    # finished run keeps it, one holding a checkpoint continues it, the others start
+    resume_jobs: bool = False
     debug: bool = False  # show tracebacks of config errors
 
 

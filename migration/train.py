@@ -15,6 +15,7 @@ SIGINT or SIGTERM finishes the current batch of updates, writes a checkpoint and
 from __future__ import annotations
 
 import functools
+import json
 import signal
 import sys
 import time
@@ -41,12 +42,13 @@ from migration.agents.sac import (
     set_learning_rate,
 )
 from migration.atomic import write_json_atomic, write_text_atomic
+from migration.checkpoint import load_checkpoint
 from migration.checks import ConfigError, DamagedFileError, one_line, require
 from migration.evaluate import evaluate_run
 from migration.hydra_start import undo_start
 from migration.logs import PHASES, EpisodeLog, EvaluationLog, keep_failures
 from migration.metrics import is_solved
-from migration.persistence import TrainingState, resumed_config
+from migration.persistence import TrainingState, compare_with_checkpoint, resumed_config
 from migration.rollouts import evaluate_snapshots
 from migration.run_folder import BEST, SOLVED, RunFolder, RunFolderBusy, final_checkpoint
 
@@ -369,7 +371,11 @@ def main(cfg: DictConfig) -> dict[str, Any] | None:
     sweep = HydraConfig.get().mode == RunMode.MULTIRUN
     try:
         with Interrupt(at_once=True):
-            config = checked_config(cfg, run)
+            if sweep and cfg.get("resume_jobs") and (kept := finished_metrics(run)) is not None:
+                put_back_hydra_files(run, load_checkpoint(run.last))
+                print(f"job {run.root} is finished: its run is kept")
+                return kept
+            config = checked_config(cfg, run, continue_job=sweep and bool(cfg.get("resume_jobs")))
             with run.writer_lock():
                 metrics = train(config, run.root, resume=bool(config.resume))
     except Interrupted as stop:
@@ -406,11 +412,27 @@ def main(cfg: DictConfig) -> dict[str, Any] | None:
     return metrics
 
 
-def checked_config(cfg: DictConfig, run: RunFolder) -> schema.TrainConfig:
+def finished_metrics(run: RunFolder) -> dict[str, Any] | None:
+    """The final evaluation's metrics of a finished run in ``run`` (its ``eval/metrics.json``,
+    written last, beside its checkpoint), None where there is none."""
+    path = run.metrics_json(run.root / "eval")
+    if not (path.is_file() and run.has_checkpoint()):
+        return None
+    try:
+        return json.loads(path.read_text())
+    except ValueError:
+        return None  # damaged: the job runs again
+
+
+def checked_config(
+    cfg: DictConfig, run: RunFolder, continue_job: bool = False
+) -> schema.TrainConfig:
     """The typed, validated config of a start into ``run`` (Hydra's output folder): a resume
-    writes into the folder it resumes, and a fresh run into a folder holding no run. The config
-    Hydra wrote into the run's ``.hydra/`` is then rewritten with its interpolations resolved,
-    so that the folder holds the values the run used and no reference to this machine."""
+    writes into the folder it resumes, and a fresh run into a folder holding no run; with
+    ``continue_job`` (a sweep's job, ``resume_jobs``) a folder holding a checkpoint of the same
+    config is resumed. The config Hydra wrote into the run's ``.hydra/`` is then rewritten with
+    its interpolations resolved, so that the folder holds the values the run used and no
+    reference to this machine."""
     choices = HydraConfig.get().runtime.choices
     require(
         choices.get("agent") in schema.AGENTS,
@@ -428,6 +450,8 @@ def checked_config(cfg: DictConfig, run: RunFolder) -> schema.TrainConfig:
             config.resume,
             f"the output folder, not {run.root}: a resumed run writes into its own folder",
         )
+    elif continue_job and run.has_checkpoint():
+        config = continued_job_config(config, run)
     else:
         require(
             not run.has_checkpoint(),
@@ -439,6 +463,25 @@ def checked_config(cfg: DictConfig, run: RunFolder) -> schema.TrainConfig:
     hydra = HydraConfig.get()
     write_resolved(cfg, Path(hydra.runtime.output_dir) / hydra.output_subdir)
     return config
+
+
+def continued_job_config(config: schema.TrainConfig, run: RunFolder) -> schema.TrainConfig:
+    """``config`` set to resume the checkpoint of a sweep's job in ``run``, which must have been
+    trained with the same config (but its budget and threads); the ``.hydra/`` files Hydra has
+    just rewritten for the job are put back as the checkpoint keeps them."""
+    saved = load_checkpoint(run.last)
+    compare_with_checkpoint(config, saved.get("config", {}), run)
+    put_back_hydra_files(run, saved)
+    run.failed_json.unlink(missing_ok=True)  # an earlier try of the job failed after a checkpoint
+    config.resume = str(run.root)
+    return config
+
+
+def put_back_hydra_files(run: RunFolder, saved: dict[str, Any]) -> None:
+    """Put back the ``.hydra/`` files of ``run``'s start as its checkpoint ``saved`` keeps them,
+    where Hydra has just rewritten them for a sweep's job run again."""
+    for name, text in saved.get("hydra_files", {}).items():
+        write_text_atomic(run.hydra / Path(name).name, text)
 
 
 def write_resolved(cfg: DictConfig, hydra_dir: Path) -> None:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from filelock import FileLock
 
 from migration.bench.time_to_solved import TINY_TRAINING
 from migration.flows import Flow
@@ -107,6 +108,37 @@ def run_in_process(module: str, *args: str, timeout: float = 600) -> subprocess.
             signal.setitimer(signal.ITIMER_REAL, 0)
             signal.signal(signal.SIGALRM, alarm)
     return subprocess.CompletedProcess(command, code, out.getvalue(), err.getvalue())
+
+
+@pytest.fixture(scope="session")
+def shared_folder(tmp_path_factory, worker_id) -> Path:
+    """A folder all xdist workers of this run share (the run's own base folder without xdist)."""
+    base = tmp_path_factory.getbasetemp()
+    return base if worker_id == "master" else base.parent
+
+
+@pytest.fixture(scope="session")
+def tiny_recordings(shared_folder) -> Path:
+    """A recording cache folder holding the tiny Rayleigh-Benard recordings of flow seeds 0
+    (training, validation) and 1 (test) (``TINY_RECORDING``), made once in the suite by
+    ``python -m migration.record`` and shared by the workers."""
+    from tests.cases.test_rayleigh_benard_case import TINY_RECORDING
+
+    folder = shared_folder / "tiny-recordings"
+    with FileLock(shared_folder / "tiny-recordings.lock"):
+        if not (folder / "made").exists():
+            for seed in (0, 1):
+                result = run_in_process(
+                    "migration.record",
+                    *TINY_RECORDING,
+                    f"flow.seed={seed}",
+                    f"flow.cache_dir={folder}",
+                    "progress=false",
+                    f"hydra.run.dir={shared_folder / f'tiny-recording-{seed}'}",
+                )
+                assert result.returncode == 0, result.stderr[-3000:]
+            (folder / "made").touch()
+    return folder
 
 
 def evaluation_columns(run_dir: Path, *keys: str) -> list[dict[str, str]]:

@@ -46,10 +46,11 @@ def composed(*overrides: str) -> schema.TrainConfig:
 
 
 @pytest.fixture(scope="module")
-def rb_config(tmp_path_factory) -> schema.TrainConfig:
-    """The recorded Rayleigh-Benard task on a tiny recording of its own, made on first use."""
-    cache = tmp_path_factory.mktemp("recordings")
-    return composed(*TINY_RECORDING, *TINY_TASK, "env.t_max=3.0", f"flow.cache_dir={cache}")
+def rb_config(tiny_recordings) -> schema.TrainConfig:
+    """The recorded Rayleigh-Benard task on the suite's tiny recordings."""
+    return composed(
+        *TINY_RECORDING, *TINY_TASK, "env.t_max=3.0", f"flow.cache_dir={tiny_recordings}"
+    )
 
 
 def checked(env) -> list[str]:

@@ -170,13 +170,6 @@ def first_update(activation: str, compile: bool, keep_update: list | None = None
     return losses, grads, batch["td_error"]  # written into the batch, for prioritized replay
 
 
-@pytest.fixture(scope="session")
-def shared_folder(tmp_path_factory, worker_id) -> Path:
-    """A folder all xdist workers of this run share (the run's own base folder without xdist)."""
-    base = tmp_path_factory.getbasetemp()
-    return base if worker_id == "master" else base.parent
-
-
 @pytest.fixture
 def traced(shared_folder) -> Callable[[str], tuple[tuple, str, bytes]]:
     """``traced(activation)``: the results of :func:`first_update` compiled into an empty cache,

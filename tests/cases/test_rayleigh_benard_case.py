@@ -1,5 +1,5 @@
 """Training in the recorded Rayleigh-Benard flow through the real entry point, on a tiny
-recording made on first use."""
+recording (the suite's ``tiny_recordings``)."""
 
 import csv
 import json
@@ -33,7 +33,7 @@ TINY_TASK = [
 
 
 @pytest.fixture(scope="module")
-def rb_run(tmp_path_factory):
+def rb_run(tmp_path_factory, tiny_recordings):
     """A tiny training, every flow it builds logging its reads (:func:`reads_logged`)."""
     root = tmp_path_factory.mktemp("rb")
     run_dir = root / "run"
@@ -43,7 +43,7 @@ def rb_run(tmp_path_factory):
             *TINY_TRAIN,
             *TINY_RECORDING,
             *TINY_TASK,
-            f"flow.cache_dir={root / 'recordings'}",
+            f"flow.cache_dir={tiny_recordings}",
             f"hydra.run.dir={run_dir}",
         )
     assert result.returncode == 0, result.stderr[-3000:]

@@ -1,0 +1,130 @@
+"""``python -m migration.reproduce`` on a tiny tier: every study runs, the report has a row per
+claim of the paper, a failed job is reported as failed, and a second invocation reuses the
+studies that ended."""
+
+import json
+
+import pytest
+import yaml
+
+from migration.reproduce import STUDIES, read_tier
+from tests.cases.test_rayleigh_benard_case import TINY_RECORDING, TINY_TASK
+from tests.conftest import TINY_TRAIN, run_in_process
+
+TINY = [*TINY_TRAIN, "train.total_frames=1024", "eval.figures=false"]
+
+# The claims of the paper the report must hold a row for (a word of each row's claim).
+CLAIMS = (
+    "Double gyre: energy ratio",
+    "Double gyre: total kinetic energy",
+    "Double gyre: angle correlation",
+    "Double gyre: arrival time",
+    "Double gyre: samples to learn",
+    "Double gyre: optimality gap",
+    "Sweep over A: small changes",
+    "Sweep over A: a weak flow",
+    "Sweep over A: a strong flow",
+    "Sweep over ε",
+    "Sweep over ω",
+    "Random origins and destinations: share of arrived pairs where",
+    "Random origins and destinations: median energy ratio",
+    "Rayleigh–Bénard: energy ratio",
+    "Rayleigh–Bénard: total kinetic energy",
+    "Rayleigh–Bénard: angle correlation",
+    "Rayleigh–Bénard: arrival time",
+    "Temperature observed: training return",
+    "Temperature observed: energy ratio",
+)
+
+
+def tiny_tier(path, recordings):
+    recorded = [o for o in TINY_RECORDING if not o.startswith("flow=")]
+    recorded += [*TINY_TASK, f"flow.cache_dir={recordings}"]
+    studies = {
+        "double_gyre": {"seeds": [0], "overrides": TINY},
+        "vary_A": {"seeds": [0], "overrides": TINY, "sweep": {"flow.A": "0.08,0.12"}},
+        "vary_epsilon": {"seeds": [0], "overrides": TINY, "sweep": {"flow.eps": "0.25"}},
+        "vary_omega": {"seeds": [0], "overrides": TINY, "sweep": {"flow.omega": "0.2"}},
+        "random_pairs": {
+            "seeds": [0],
+            "overrides": [*TINY, "eval.pairs=4", "eval.validation_episodes=4"],
+        },
+        "rayleigh_benard": {"seeds": [0], "overrides": [*TINY, *recorded]},
+        "rb_temperature": {"seeds": [0], "overrides": [*TINY, *recorded]},
+    }
+    path.write_text(yaml.safe_dump({"description": "tiny", "studies": studies}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def reproduction(tmp_path_factory, tiny_recordings):
+    """A tiny reproduction with a job whose checkpoint is damaged, run twice."""
+    root = tmp_path_factory.mktemp("reproduce")
+    tier = tiny_tier(root / "tiny.yaml", tiny_recordings)
+    folder = root / "reproduction"
+    damaged = folder / "vary_A" / "1" / "checkpoints"
+    damaged.mkdir(parents=True)
+    (damaged / "last.pt").write_bytes(b"not a checkpoint")
+    arguments = [f"tier={tier}", f"folder={folder}"]
+    first = run_in_process("migration.reproduce", *arguments)
+    assert first.returncode == 0, first.stderr[-3000:]
+    finished = {p: p.stat().st_mtime_ns for p in folder.glob("*/*/eval/metrics.json")}
+    second = run_in_process("migration.reproduce", *arguments)
+    assert second.returncode == 0, second.stderr[-3000:]
+    return folder, first, second, finished
+
+
+def test_the_report_has_a_row_per_claim_with_a_verdict(reproduction):
+    folder, *_ = reproduction
+    report = (folder / "report.md").read_text()
+    rows = [line for line in report.splitlines() if line.startswith("| ")][1:]
+    for claim in CLAIMS:
+        matching = [row for row in rows if row.startswith(f"| {claim}")]
+        assert len(matching) == 1, claim
+        verdict = matching[0].rstrip(" |").rsplit("|", 1)[1].strip()
+        assert verdict.startswith(("reproduced", "not reproduced", "not comparable", "no result"))
+    assert "Tier **tiny**" in report
+    for name in ("Fig-DG-variousA", "Fig-RB-training_withT"):  # the sweeps' own figures
+        assert f"![{name}](figures/{name}.png)" in report
+        assert (folder / "figures" / f"{name}.png").is_file()
+
+
+def test_every_study_ran_through_its_experiment(reproduction):
+    folder, *_ = reproduction
+    for study in STUDIES:
+        assert (folder / study.name / "summary.csv").is_file(), study.name
+    overrides = (folder / "rb_temperature" / "1" / ".hydra" / "overrides.yaml").read_text()
+    assert "+experiment=rb_temperature" in overrides
+    assert "env.observe_temperature=true" in overrides.lower()
+    state = json.loads((folder / "reproduce.json").read_text())
+    assert state["tier"] == "tiny" and set(state["studies"]) == {s.name for s in STUDIES}
+
+
+def test_a_failed_job_is_reported_as_failed_and_the_sweep_goes_on(reproduction):
+    folder, *_ = reproduction
+    assert (folder / "vary_A" / "1" / "failed.json").is_file()
+    assert (folder / "vary_A" / "0" / "eval" / "metrics.json").is_file()
+    report = (folder / "report.md").read_text()
+    assert "**vary_A**: 2 jobs, 1 finished, 1 failed" in report
+    assert "job 1 failed: " in report
+
+
+def test_a_second_invocation_reuses_the_studies_that_ended(reproduction):
+    folder, first, second, finished = reproduction
+    assert len(finished) == 8  # every job but the failed one
+    assert {p: p.stat().st_mtime_ns for p in finished} == finished
+    assert second.stdout.count("ended before, reused") == len(STUDIES)
+    assert "ended before" not in first.stdout
+
+
+def test_a_tier_missing_a_study_is_refused_by_name(tmp_path, capsys):
+    path = tmp_path / "tier.yaml"
+    path.write_text(yaml.safe_dump({"studies": {"double_gyre": {"seeds": [0]}}}))
+    with pytest.raises(Exception, match="studies of tier") as error:
+        read_tier(str(path))
+    assert "vary_A" in str(error.value)
+    result = run_in_process("migration.reproduce", f"tier={path}", f"folder={tmp_path / 'r'}")
+    assert result.returncode == 2 and "studies of tier" in result.stderr
+    assert not (tmp_path / "r").exists()
+    bad = run_in_process("migration.reproduce", "tier=quick", "launch=joblib")
+    assert bad.returncode == 2 and "launch='joblib' is not allowed" in bad.stderr
