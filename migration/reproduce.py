@@ -19,8 +19,9 @@ Arguments (``key=value``):
 - ``new=true``: a new folder even where one of the tier exists;
 - ``docs``: also write the report to this Markdown file, its figures beside it in
   ``figures/reproduction/`` (``docs/reproduction.md`` is the ``full`` tier's);
-- ``hydra/launcher=...`` and ``hydra.launcher.*=...``: given to every study's sweep
-  (``hydra/launcher=joblib`` runs a job per core here, ``submitit_slurm`` on a cluster).
+- ``hydra/launcher=...`` and ``hydra.launcher.*=...``: given to every study's sweep; by
+  default ``hydra/launcher=joblib`` (the ``sweeps`` extra), a job per core at one thread each,
+  ``hydra/launcher=basic`` one job at a time, ``submitit_slurm`` on a cluster.
 
 A failed job is recorded (its ``failed.json``, a ``failed`` row in the report) and the
 reproduction goes on; an interrupt (Ctrl-C) stops it, each job at its last checkpoint. Every
@@ -395,6 +396,9 @@ def machine() -> str:
 
 
 # ------------------------------------------------------------------------------ command line
+DEFAULT_LAUNCHER = ("hydra/launcher=joblib",)  # a job per core (n_jobs=-1), one thread each
+
+
 def parse_arguments(argv: list[str]) -> dict[str, Any]:
     """``key=value`` arguments: ``tier``, ``folder``, ``new``, ``docs`` and the launcher's."""
     known = {"tier": "quick", "folder": None, "new": "false", "docs": None}
@@ -412,6 +416,7 @@ def parse_arguments(argv: list[str]) -> dict[str, Any]:
                 f"{key}={value!r} is not allowed: one of {sorted(known)}, hydra/launcher=..., "
                 "hydra.launcher.*=..."
             )
+    launcher = launcher or list(DEFAULT_LAUNCHER)
     if known["new"] not in ("true", "false"):
         raise ConfigError(f"new={known['new']!r} is not allowed: true or false")
     return {**known, "new": known["new"] == "true", "launcher": launcher}

@@ -65,7 +65,7 @@ def reproduction(tmp_path_factory, tiny_recordings):
     damaged = folder / "vary_A" / "1" / "checkpoints"
     damaged.mkdir(parents=True)
     (damaged / "last.pt").write_bytes(b"not a checkpoint")
-    arguments = [f"tier={tier}", f"folder={folder}"]
+    arguments = [f"tier={tier}", f"folder={folder}", "hydra/launcher=basic"]
     first = run_in_process("migration.reproduce", *arguments)
     assert first.returncode == 0, first.stderr[-3000:]
     finished = {p: p.stat().st_mtime_ns for p in folder.glob("*/*/eval/metrics.json")}
