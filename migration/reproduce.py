@@ -17,11 +17,15 @@ Arguments (``key=value``):
   ended (finished or failed) is not rerun, a job with a checkpoint continues it
   (``resume_jobs``), and the report is written anew;
 - ``new=true``: a new folder even where one of the tier exists;
+- ``studies``: only these studies now (comma-separated names), the others as they are;
 - ``docs``: also write the report to this Markdown file, its figures beside it in
   ``figures/reproduction/`` (``docs/reproduction.md`` is the ``full`` tier's);
 - ``hydra/launcher=...`` and ``hydra.launcher.*=...``: given to every study's sweep; by
   default ``hydra/launcher=joblib`` (the ``sweeps`` extra), a job per core at one thread each,
-  ``hydra/launcher=basic`` one job at a time, ``submitit_slurm`` on a cluster.
+  ``hydra/launcher=basic`` one job at a time. ``hydra/launcher=submitit_slurm`` submits the
+  whole reproduction as one Slurm job (``hydra.launcher.partition=...``, ``cpus_per_task``,
+  ``timeout_min``, ... as Hydra's Slurm launcher takes them), which runs the studies there
+  through joblib, a job per CPU it is given.
 
 A failed job is recorded (its ``failed.json``, a ``failed`` row in the report) and the
 reproduction goes on; an interrupt (Ctrl-C) stops it, each job at its last checkpoint. Every
@@ -308,8 +312,15 @@ def parallel_jobs(launcher: list[str]) -> int:
     return max(1, cpus + 1 + jobs if jobs < 0 else jobs)
 
 
-def reproduce(tier: Tier, folder: Path, launcher: list[str], docs: Path | None = None) -> Path:
-    """Run every study not yet ended into ``folder``, then write the report; its path."""
+def reproduce(
+    tier: Tier,
+    folder: Path,
+    launcher: list[str],
+    docs: Path | None = None,
+    only: list[str] | None = None,
+) -> Path:
+    """Run every study not yet ended into ``folder`` (of ``only``, where given), then write the
+    report; its path."""
     configs = checked_jobs(tier)
     folder.mkdir(parents=True, exist_ok=True)
     state = read_state(folder)
@@ -334,6 +345,9 @@ def reproduce(tier: Tier, folder: Path, launcher: list[str], docs: Path | None =
         if study_ended(folder / study.name) and entry.get("state") == "ended":
             print(f"[{i + 1}/{len(STUDIES)}] {study.name}: ended before, reused")
             continue
+        if only and study.name not in only:
+            print(f"[{i + 1}/{len(STUDIES)}] {study.name}: not run now (studies={','.join(only)})")
+            continue
         jobs = len(configs[study.name])
         print(
             f"[{i + 1}/{len(STUDIES)}] {study.name}: {jobs} jobs; at most "
@@ -346,6 +360,8 @@ def reproduce(tier: Tier, folder: Path, launcher: list[str], docs: Path | None =
         ended = study_ended(folder / study.name)
         entry["state"] = "ended" if ended else f"stopped (exit status {status})"
         entry["commit"] = commit()
+        entry["launcher"] = " ".join(launcher)
+        entry["jobs_at_once"] = parallel
         if ended:
             measured = measured_rate(folder / study.name)
             rates.update([measured] if measured else [])
@@ -395,13 +411,51 @@ def machine() -> str:
     return f"{model}, {os.cpu_count()} cores, {memory:.0f} GiB, no GPU used"
 
 
+# ------------------------------------------------------------------------------ on Slurm
+SLURM = "hydra/launcher=submitit_slurm"
+# submitit's parameters common to its clusters; Hydra's launcher's others are Slurm's own
+GENERIC = ("timeout_min", "cpus_per_task", "gpus_per_node", "tasks_per_node", "mem_gb", "nodes")
+GENERIC += ("name", "stderr_to_stdout")
+NOT_FOR_ONE_JOB = ("submitit_folder", "array_parallelism", "max_num_timeout", "_target_")
+
+
+def slurm_parameters(launcher: list[str]) -> dict[str, Any]:
+    """submitit's parameters of the one Slurm job that runs a reproduction, from the overrides
+    of Hydra's ``submitit_slurm`` launcher (``hydra.launcher.<key>=<value>``): its generic keys
+    as they are, the others as ``slurm_<key>``; six hours unless ``timeout_min`` says other."""
+    parameters: dict[str, Any] = {"timeout_min": 360, "name": "migration-reproduce"}
+    for override in launcher:
+        key, _, value = override.partition("=")
+        name = key.removeprefix("hydra.launcher.")
+        if key.startswith("hydra.launcher.") and name not in NOT_FOR_ONE_JOB:
+            parameters[name if name in GENERIC else f"slurm_{name}"] = yaml.safe_load(value)
+    return parameters
+
+
+def submit_to_slurm(
+    tier: Tier, folder: Path, launcher: list[str], docs: Path | None, only: list[str] | None
+) -> str:
+    """Submit the reproduction as one Slurm job (its studies run there through the joblib
+    launcher, a job per CPU it is given); the job's id. Its log goes to ``folder/slurm/``."""
+    import submitit
+
+    checked_jobs(tier)  # a bad tier is refused here, not in the queue
+    try:
+        executor = submitit.AutoExecutor(folder=folder / "slurm", cluster="slurm")
+    except RuntimeError as error:  # no Slurm here
+        raise ConfigError(f"{SLURM} is not allowed here: {one_line(error)}") from None
+    executor.update_parameters(**slurm_parameters(launcher))
+    job = executor.submit(reproduce, tier, folder, list(DEFAULT_LAUNCHER), docs, only)
+    return str(job.job_id)
+
+
 # ------------------------------------------------------------------------------ command line
 DEFAULT_LAUNCHER = ("hydra/launcher=joblib",)  # a job per core (n_jobs=-1), one thread each
 
 
 def parse_arguments(argv: list[str]) -> dict[str, Any]:
     """``key=value`` arguments: ``tier``, ``folder``, ``new``, ``docs`` and the launcher's."""
-    known = {"tier": "quick", "folder": None, "new": "false", "docs": None}
+    known = {"tier": "quick", "folder": None, "new": "false", "docs": None, "studies": None}
     launcher = []
     for argument in argv:
         key, equals, value = argument.partition("=")
@@ -419,7 +473,13 @@ def parse_arguments(argv: list[str]) -> dict[str, Any]:
     launcher = launcher or list(DEFAULT_LAUNCHER)
     if known["new"] not in ("true", "false"):
         raise ConfigError(f"new={known['new']!r} is not allowed: true or false")
-    return {**known, "new": known["new"] == "true", "launcher": launcher}
+    only = known["studies"].split(",") if known["studies"] else None
+    unknown = [name for name in only or [] if name not in BY_NAME]
+    if unknown:
+        raise ConfigError(
+            f"studies={known['studies']!r} is not allowed: names among {list(BY_NAME)}"
+        )
+    return {**known, "new": known["new"] == "true", "launcher": launcher, "studies": only}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -434,7 +494,12 @@ def main(argv: list[str] | None = None) -> None:
         folder = folder or default_folder(tier, arguments["new"])
         docs = Path(arguments["docs"]) if arguments["docs"] else None
         print(f"reproduction, tier {tier.name}, into {folder}", flush=True)
-        report = reproduce(tier, folder, arguments["launcher"], docs)
+        if SLURM in arguments["launcher"]:
+            job = submit_to_slurm(tier, folder, arguments["launcher"], docs, arguments["studies"])
+            print(f"submitted as Slurm job {job}; its log: {folder / 'slurm'}; the report will be "
+                  f"{folder / 'report.md'}")  # fmt: skip
+            return
+        report = reproduce(tier, folder, arguments["launcher"], docs, arguments["studies"])
     except (ConfigError, DamagedFileError) as error:
         print(f"error: {error}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -441,6 +441,8 @@ def study_lines(name: str, jobs: list[Job], entry: dict[str, Any]) -> str:
         f"{len(failed)} failed or not run; "
         f"{entry.get('state', 'not run')}, {entry.get('seconds', 0) / 60:.1f} min"
     )
+    if entry.get("jobs_at_once"):
+        text += f" ({entry['jobs_at_once']} job{'s' * (entry['jobs_at_once'] != 1)} at once)"
     for job in failed:
         text += f"\n  - job {job.number} failed: {job.note or 'no result'}"
     return text + "\n"

@@ -7,7 +7,7 @@ import json
 import pytest
 import yaml
 
-from migration.reproduce import STUDIES, read_tier
+from migration.reproduce import STUDIES, read_tier, slurm_parameters
 from tests.cases.test_rayleigh_benard_case import TINY_RECORDING, TINY_TASK
 from tests.conftest import TINY_TRAIN, run_in_process
 
@@ -128,3 +128,20 @@ def test_a_tier_missing_a_study_is_refused_by_name(tmp_path, capsys):
     assert not (tmp_path / "r").exists()
     bad = run_in_process("migration.reproduce", "tier=quick", "launch=joblib")
     assert bad.returncode == 2 and "launch='joblib' is not allowed" in bad.stderr
+
+
+def test_on_slurm_the_reproduction_is_one_job_with_the_launchers_parameters():
+    launcher = [
+        "hydra/launcher=submitit_slurm",
+        "hydra.launcher.partition=cpu",
+        "hydra.launcher.cpus_per_task=16",
+        "hydra.launcher.timeout_min=300",
+        "hydra.launcher.array_parallelism=8",
+    ]
+    assert slurm_parameters(launcher) == {
+        "timeout_min": 300,
+        "name": "migration-reproduce",
+        "slurm_partition": "cpu",
+        "cpus_per_task": 16,
+    }
+    assert slurm_parameters(["hydra/launcher=submitit_slurm"])["timeout_min"] == 360
