@@ -265,7 +265,7 @@ def run_study(
         "resume_jobs=true",
         *launcher,
     ]
-    status = subprocess.run(command).returncode
+    status = finished(subprocess.Popen(command))
     if status in (-2, 130):
         raise KeyboardInterrupt
     if budget.optimal is not None and (folder / study.name / "multirun.yaml").is_file():
@@ -273,10 +273,20 @@ def run_study(
         for job in jobs:
             if job.ok and "optimality_gap" not in job.metrics:
                 optimal = [sys.executable, "-m", "migration.optimal", str(job.folder)]
-                done = subprocess.run([*optimal, *budget.optimal]).returncode
+                done = finished(subprocess.Popen([*optimal, *budget.optimal]))
                 if done in (-2, 130):
                     raise KeyboardInterrupt
     return status
+
+
+def finished(process: subprocess.Popen) -> int:
+    """The exit status of ``process``; on Ctrl-C (which it receives too) it is waited for, so
+    that a training stops at its checkpoint rather than being killed."""
+    try:
+        return process.wait()
+    except KeyboardInterrupt:
+        process.wait()
+        raise
 
 
 def estimated_seconds(configs: list[schema.TrainConfig], rates: dict[str, float]) -> float:

@@ -12,24 +12,24 @@ overrides: []  # given to every job of every study
 studies:
   double_gyre:  # the paper's task with the defaults: stops at the bar (conf/flow/double_gyre.yaml)
     seeds: [0, 1]
-    overrides: [train.total_frames=300000]
-    optimal: [--restarts, "4", --iterations, "60", --curve-points, "0"]
-  vary_A:
+    overrides: [train.total_frames=150000]
+    optimal: [--restarts, "2", --iterations, "30", --curve-points, "0"]
+  vary_A:  # a fifth of a default training: the sweeps' rows are a smoke test here
     seeds: [0]
-    overrides: [train.total_frames=60000]
+    overrides: [train.total_frames=30000]
   vary_epsilon:
     seeds: [0]
-    overrides: [train.total_frames=60000]
+    overrides: [train.total_frames=30000]
   vary_omega:
     seeds: [0]
-    overrides: [train.total_frames=60000]
+    overrides: [train.total_frames=30000]
   random_pairs:
     seeds: [0]
-    overrides: [train.total_frames=150000]
+    overrides: [train.total_frames=100000]
   rayleigh_benard:  # the paper's task in the recorded flow: stops at the bar
     seeds: [0]
-    overrides: [train.total_frames=200000]
-    optimal: [--restarts, "2", --iterations, "20", --curve-points, "0"]
+    overrides: [train.total_frames=150000]
+    optimal: [--restarts, "2", --iterations, "10", --curve-points, "0"]
   rb_temperature:
     seeds: [0]
-    overrides: [train.total_frames=60000]
+    overrides: [train.total_frames=30000]
