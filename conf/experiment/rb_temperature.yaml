@@ -15,6 +15,9 @@
 # best.pt, the best validation return (the paper's choice), on the test recording:
 # the comparison is of training curves and of the policies at equal budgets, and the case's
 # bar (half the releases arriving at a median energy ratio of 1/3) is reported, not stopped on.
+# The budget, 250 000 frames, is two to six times the frames the default task takes to its bar
+# (40 000-123 000 for seeds 0-2), so both arms train well past the rise of their returns; 16
+# jobs of it fit the paper-scale reproduction's (conf/reproduce/full.yaml) hours here.
 defaults:
   - override /flow: rayleigh_benard
 
@@ -27,5 +30,5 @@ hydra:
       seed: 0,1,2,3,4,5,6,7
 
 train:
-  total_frames: 1000000
+  total_frames: 250000
   stop_when_solved: false
