@@ -1,4 +1,5 @@
-"""The least propulsion energy from a start to the goal by a time T, by direct shooting.
+"""The least propulsion energy from a start to the goal by a time T: collocation, then a polish
+by direct shooting.
 
 The problem, in the agent's own discrete kinematics (:class:`MigrationEnv`,
 :func:`migration.envs.kinematics.integrate`: by default one explicit Euler step a decision):
@@ -9,20 +10,38 @@ The problem, in the agent's own discrete kinematics (:class:`MigrationEnv`,
                x_k inside the domain                    (k = 1 .. K)
                |x_K - goal| < delta_0                  (arrival by step K)
 
-The unknowns are the actions ``a_k = u_propel,k / propel_max = sin(z_k)``: the bound holds by
+The actions are unknowns, ``a_k = u_propel,k / propel_max = sin(z_k)``: the bound holds by
 construction. The flow is a differentiable torch module (the double gyre analytically, a
-recording through its space-time interpolation), so autograd gives the gradient of the cost in
-every ``z_k`` through the whole rollout. The goal and the walls are inequality constraints of
-an augmented Lagrangian (:func:`augmented`; the multipliers are updated and the penalty
-stiffened every ``inner`` iterations), minimised by a limited-memory BFGS of its own for every
-agent of the batch (:class:`Memory`, :func:`line_search`). What is reported is never the
-penalised cost: every rollout is judged by the environment's rule (the first step that ends
-within delta_0 of the goal, no step outside the domain before it, so an earlier arrival counts
-there), and the least energy of a rollout so judged feasible is kept, per restart
-(:class:`Best`).
+recording through its space-time interpolation), so autograd gives every gradient. The goal and
+the walls are inequality constraints of an augmented Lagrangian (:func:`augmented`), minimised
+by a limited-memory BFGS of its own for every agent of the batch (:class:`Minimiser`,
+:class:`Memory`, :func:`line_search`).
+
+Collocation (:func:`collocate`): the positions are unknowns too, as the increments
+``w_k = (x_{k+1} - x_k) / (propel_max dt)`` of the steps (``x_k = x_0 + propel_max dt
+sum_{j<k} w_j``: a pull on a late position moves all earlier increments together, and an
+increment is on the scale of an action), and the agent's step is an equality constraint of the
+augmented Lagrangian at every step, the defect ``(x_{k+1} - step(x_k, t_k, u_propel,k)) /
+(propel_max dt) = 0``, with the environment's own step (:func:`integrate`, its scheme and
+sub-steps) applied to all K steps of all agents as one batch. One evaluation of the cost and
+its gradient is so a handful of tensor operations whatever K, where a rollout is K sequential
+steps; and the error of a step is not carried through the chaotic flow into all later ones,
+so that restarts from different guesses reach the same optimum far more often. The increments
+start as the rollout of the initial actions (no defect); the multipliers are updated and the
+penalty stiffened every ``inner`` iterations.
+
+Polish by direct shooting (:func:`shoot`): the actions alone, each evaluation a rollout step by
+step, ``polish`` iterations, with the goal's and the walls' multipliers where the collocation
+left them.
+
+What is reported is never the penalised cost: controls are judged by their rollout with the
+environment's rule (the first step that ends within delta_0 of the goal, no step outside the
+domain before it, so an earlier arrival counts there): the initial guesses, the collocation's
+actions at every update of the multipliers and at its end, every rollout of the polish. The
+least energy of a rollout so judged feasible is kept, per restart (:class:`Best`).
 
 Many problems (test episodes, arrival times) and many initial guesses per problem are one batch
-of ``restarts x problems`` agents: one rollout and one backward pass per line-search trial
+of ``restarts x problems`` agents: one evaluation and one backward pass per line-search trial
 serve them all, and every agent keeps its own curvature pairs and step lengths, so the
 restarts do not interact.
 """
@@ -31,13 +50,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import torch
 
 from migration.agents.naive import episodes_of, naive_trajectories, trajectory_energies
-from migration.envs import MigrationEnv
+from migration.envs import MigrationEnv, TaskParams
 from migration.envs.kinematics import integrate
 from migration.metrics import Trajectory
 
@@ -47,11 +66,14 @@ class ShootingSettings:
     """How the least energy is searched for (module docstring)."""
 
     restarts: int = 16  # initial guesses per problem, the given ones included
-    iterations: int = 200  # L-BFGS steps, one batched rollout and backward pass a trial each
-    memory: int = 8  # curvature pairs L-BFGS keeps
-    # the augmented Lagrangian: the penalty's weight (a miss of one delta_0 against the energy
-    # of the actions, sum 1/2 |a_k|^2), multiplied by penalty_growth after every `inner`
-    # iterations (None: a fifth of them), at most penalty_end; the multipliers updated then too
+    # L-BFGS steps of the collocation, one batched evaluation of all K steps a trial each
+    iterations: int = 300
+    polish: int = 10  # L-BFGS steps of direct shooting after it, one rollout a trial each
+    memory: int = 30  # curvature pairs L-BFGS keeps
+    # the augmented Lagrangian: the penalty's weight (a miss of one delta_0, or a defect of one
+    # step's full propulsion, against the energy of the actions, sum 1/2 |a_k|^2), multiplied by
+    # penalty_growth after every `inner` collocation iterations (None: 50, at most half of
+    # them), at most penalty_end; the multipliers updated then too
     penalty_start: float = 10.0
     penalty_growth: float = 2.0
     penalty_end: float = 100.0
@@ -67,6 +89,7 @@ class ShootingSettings:
 
         require(1 <= self.restarts <= 4096, "restarts", self.restarts, "an integer in 1..4096")
         require(1 <= self.iterations <= 100_000, "iterations", self.iterations, "1..100000")
+        require(0 <= self.polish <= 100_000, "polish", self.polish, "0..100000")
         require(1 <= self.memory <= 100, "memory", self.memory, "an integer in 1..100")
         require(
             self.inner is None or 1 <= self.inner <= 100_000,
@@ -161,7 +184,8 @@ def least_energy(
     ``steps[m]`` (arrival time ``steps[m] * dt``), over ``settings.restarts`` initial guesses
     per agent: the ``guesses`` given (each ``[M, K', 2]`` in [-1, 1], e.g. :func:`naive_guess`
     or a policy's actions) first, then :func:`random_guesses`. ``progress(i, record)`` is called
-    after every iteration."""
+    after every iteration, of the collocation (``i < settings.iterations``), then of the
+    polish."""
     settings.check()
     restarts = settings.restarts
     if len(guesses) > restarts:
@@ -184,53 +208,113 @@ def least_energy(
     z = torch.asin(actions.reshape(batch, -1).clamp(-0.99, 0.99)).to(device)
     horizon = steps.repeat(restarts).to(device)  # [B]: each agent's arrival step
     best = Best(batch, longest, device)
-    goal_multiplier = torch.zeros(batch, device=device)  # [B]
-    wall_multiplier = torch.zeros(batch, longest, 4, device=device)  # [B, K, 4]
+    multipliers = Multipliers.zero(batch, longest, device)
     weight = settings.penalty_start
-    inner = settings.inner or max(1, settings.iterations // 5)
+    inner = settings.inner or max(1, min(50, settings.iterations // 2))
+    energy_unit = batch_env.task.e_max * batch_env.task.dt  # E / energy_unit = sum 1/2 |a_k|^2
 
-    def evaluate(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The augmented Lagrangian of each agent ``[B]`` at ``z`` and its gradient ``[B, 2K]``;
-        the rollout is judged by the environment's rule and the best feasible kept."""
-        z = z.detach().requires_grad_(True)
-        actions = torch.sin(z).view(batch, longest, 2)
-        rollout = shoot(batch_env, actions, horizon, settings.margin)
-        # E / (e_max dt) = sum_k 1/2 |a_k|^2: a Hessian of about one in the actions
-        cost = (
-            rollout.cost_energy / (batch_env.task.e_max * batch_env.task.dt)
-            + augmented(rollout.goal_gap, goal_multiplier, weight)
-            + augmented(rollout.wall_gap, wall_multiplier, weight).sum((1, 2))
-        )
-        (gradient,) = torch.autograd.grad(cost.sum(), z)
+    def judge(z: torch.Tensor) -> Rollout:
+        """The rollout of the actions ``sin(z)`` by the environment's rule, the best kept."""
+        with torch.no_grad():
+            rollout = shoot(batch_env, torch.sin(z).view(batch, longest, 2), horizon, 0.0)
         best.update(rollout, horizon)
-        evaluate.last = rollout
+        return rollout
+
+    # collocation: the unknowns [B, 4K], z then the increments w of the initial rollout
+    release = batch_env.release_state()
+    start = release["position"][:, None]  # [B, 1, 2]
+    path = judge(z).path  # [B, K, 2]
+    increments = torch.diff(torch.cat([start, path], 1), dim=1) / step_length(batch_env.task)
+
+    def collocation_terms(unknowns: torch.Tensor) -> Collocation:
+        """The collocation's terms at the unknowns ``[B, 4K]``: z, then w."""
+        z, w = unknowns.view(batch, 2, longest, 2).unbind(1)  # [B, K, 2] each
+        return collocate(batch_env, release, torch.sin(z), w, horizon, settings.margin)
+
+    def collocation_cost(unknowns: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The augmented Lagrangian of each agent ``[B]`` at the collocation's unknowns and its
+        gradient ``[B, 4K]``."""
+        unknowns = unknowns.detach().requires_grad_(True)
+        terms = collocation_terms(unknowns)
+        cost = terms.cost_energy / energy_unit + multipliers.penalty(terms, weight)
+        (gradient,) = torch.autograd.grad(cost.sum(), unknowns)
         return cost.detach(), gradient
 
-    cost, gradient = evaluate(z)
-    memory = Memory(settings.memory)
+    def shooting_cost(z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The augmented Lagrangian of each agent ``[B]`` at ``z`` through the rollout and its
+        gradient ``[B, 2K]``; the rollout is judged by the environment's rule, the best kept."""
+        z = z.detach().requires_grad_(True)
+        rollout = shoot(batch_env, torch.sin(z).view(batch, longest, 2), horizon, settings.margin)
+        cost = rollout.cost_energy / energy_unit + multipliers.penalty(rollout, weight)
+        (gradient,) = torch.autograd.grad(cost.sum(), z)
+        best.update(rollout, horizon)
+        return cost.detach(), gradient
+
     history = []
-    for i in range(settings.iterations):
-        direction = memory.direction(gradient)  # [B, 2K]
-        z, cost, gradient, moved = line_search(evaluate, z, cost, gradient, direction)
-        memory.add(moved, gradient)
-        memory.forget(~moved.any(1))  # no decrease along its direction: steepest descent next
-        if (i + 1) % inner == 0:  # the multipliers' update, then a stiffer penalty
-            evaluate(z)  # the rollout at z itself
-            rollout = evaluate.last
-            goal_multiplier = (goal_multiplier + weight * rollout.goal_gap.detach()).clamp(min=0)
-            wall_multiplier = (wall_multiplier + weight * rollout.wall_gap.detach()).clamp(min=0)
-            weight = min(weight * settings.penalty_growth, settings.penalty_end)
-            cost, gradient = evaluate(z)
-            memory = Memory(settings.memory)  # the curvature of the old penalty is stale
-        record = {
+
+    def record(i: int) -> None:
+        entry = {
             "iteration": i,
             "penalty": weight,
             "feasible_share": float(torch.isfinite(best.energy).double().mean()),
         }
-        history.append(record)
+        history.append(entry)
         if progress is not None:
-            progress(i, record)
+            progress(i, entry)
+
+    unknowns = torch.cat([z, increments.reshape(batch, -1)], 1)
+    collocation = Minimiser(collocation_cost, unknowns, settings.memory)
+    for i in range(settings.iterations):
+        collocation.step()
+        if (i + 1) % inner == 0 or i + 1 == settings.iterations:
+            judge(collocation.x[:, : 2 * longest])
+        if (i + 1) % inner == 0:  # the multipliers' update, then a stiffer penalty
+            with torch.no_grad():
+                multipliers = multipliers.updated(collocation_terms(collocation.x), weight)
+            weight = min(weight * settings.penalty_growth, settings.penalty_end)
+            collocation.restart()
+        record(i)
+    if settings.polish:  # the goal's and the walls' multipliers as the collocation left them
+        polish = Minimiser(shooting_cost, collocation.x[:, : 2 * longest], settings.memory)
+        for i in range(settings.polish):
+            polish.step()
+            record(settings.iterations + i)
     return summarise(best.energy, best.steps, best.actions, restarts, problems, settings, history)
+
+
+@dataclass
+class Multipliers:
+    """The augmented Lagrangian's multipliers of B agents: of the goal's constraint ``[B]``,
+    the walls' ``[B, K, 4]`` (both >= 0) and the collocation's defects ``[B, K, 2]``."""
+
+    goal: torch.Tensor
+    walls: torch.Tensor
+    defects: torch.Tensor
+
+    @classmethod
+    def zero(cls, batch: int, steps: int, device: torch.device) -> Multipliers:
+        return cls(
+            goal=torch.zeros(batch, device=device),
+            walls=torch.zeros(batch, steps, 4, device=device),
+            defects=torch.zeros(batch, steps, 2, device=device),
+        )
+
+    def penalty(self, terms: Rollout | Collocation, weight: float) -> torch.Tensor:
+        """The augmented-Lagrangian terms of each agent ``[B]`` (a rollout has no defects)."""
+        total = augmented(terms.goal_gap, self.goal, weight)
+        total = total + augmented(terms.wall_gap, self.walls, weight).sum((1, 2))
+        if isinstance(terms, Collocation):
+            defects = terms.defect
+            total = total + (self.defects * defects + weight / 2 * defects.square()).sum((1, 2))
+        return total
+
+    def updated(self, terms: Collocation, weight: float) -> Multipliers:
+        """The multipliers' update at the collocation's terms ``terms``."""
+        return Multipliers(
+            goal=(self.goal + weight * terms.goal_gap.detach()).clamp(min=0),
+            walls=(self.walls + weight * terms.wall_gap.detach()).clamp(min=0),
+            defects=self.defects + weight * terms.defect.detach(),
+        )
 
 
 class Best:
@@ -250,6 +334,44 @@ class Best:
         self.actions[better] = rollout.actions[better]
 
 
+class Minimiser:
+    """L-BFGS of B independent problems, the rows of ``evaluate`` (the cost ``[B]`` and its
+    gradient ``[B, D]`` at ``x`` ``[B, D]``), a step per :meth:`step`. A row that found no
+    decrease along its steepest descent rests: from the same point the same search would fail
+    the same way, until :meth:`restart` (the cost has changed)."""
+
+    def __init__(
+        self,
+        evaluate: Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]],
+        x: torch.Tensor,
+        memory: int,
+    ):
+        self.evaluate = evaluate
+        self.x = x  # [B, D]
+        self.size = memory
+        self.restart()
+
+    def restart(self) -> None:
+        """The cost has changed: its value and gradient anew, no curvature pairs (stale), every
+        row searching again."""
+        self.cost, self.gradient = self.evaluate(self.x)  # [B], [B, D]
+        self.memory = Memory(self.size)
+        self.active = torch.ones(len(self.x), dtype=torch.bool, device=self.x.device)  # [B]
+
+    def step(self) -> None:
+        """One iteration of every row still searching."""
+        if not self.active.any():
+            return
+        direction = self.memory.direction(self.gradient)  # [B, D]
+        self.x, self.cost, self.gradient, moved = line_search(
+            self.evaluate, self.x, self.cost, self.gradient, direction, self.active
+        )
+        self.memory.add(moved, self.gradient)
+        stuck = ~moved.any(1)  # [B]
+        self.active &= ~(stuck & self.memory.steepest)
+        self.memory.forget(stuck)  # no decrease along its direction: steepest descent next
+
+
 class Memory:
     """Limited-memory BFGS of B independent problems at once: each row its own curvature
     pairs (s = step, y = change of gradient) and its own scalars; a pair of non-positive
@@ -259,6 +381,7 @@ class Memory:
         self.size = size
         self.pairs: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []  # s, y, rho
         self.gradient: torch.Tensor | None = None
+        self.steepest: torch.Tensor | None = None  # [B] bool: the last direction was steepest
 
     def direction(self, gradient: torch.Tensor) -> torch.Tensor:
         """``-H g`` per row ``[B, D]`` (two-loop recursion; H0 = gamma I, gamma = s.y / y.y of
@@ -286,6 +409,7 @@ class Memory:
             fresh |= torch.stack([rho for _, _, rho in self.pairs]).eq(0).all(0)
         else:
             fresh |= True
+        self.steepest = fresh
         steepest = -FIRST_STEP * gradient / gradient.abs().amax(1, keepdim=True).clamp(min=1e-30)
         return torch.where(fresh[:, None], steepest, direction)
 
@@ -301,8 +425,9 @@ class Memory:
         self.pairs = [*self.pairs, (step, y, rho)][-self.size :]
 
 
-FIRST_STEP = 0.1  # the largest move of one unknown along the steepest descent, radians of z
-MAX_STEP = 1.0  # the longest move of one unknown in one line-search trial, radians of z
+# moves of one unknown: radians of z, or steps of full propulsion of an increment w
+FIRST_STEP = 0.1  # the largest move along the steepest descent
+MAX_STEP = 1.0  # the longest move in one line-search trial
 TRIALS = 12  # halvings of a line search before an agent stays where it is
 
 
@@ -312,15 +437,17 @@ def line_search(
     cost: torch.Tensor,
     gradient: torch.Tensor,
     direction: torch.Tensor,
+    rows: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """A backtracking (Armijo) line search of each row along its ``direction``: the step
-    starts at 1 (at most :data:`MAX_STEP` per unknown) and halves, row by row, until the cost
-    falls by 1e-4 of the predicted decrease. Returns the new z, cost, gradient and the step
-    taken ``[B, D]`` (zero for a row that found no decrease)."""
+    """A backtracking (Armijo) line search of each of the ``rows`` ``[B]`` (bool) along its
+    ``direction``: the step starts at 1 (at most :data:`MAX_STEP` per unknown) and halves, row
+    by row, until the cost falls by 1e-4 of the predicted decrease. Returns the new z, cost,
+    gradient and the step taken ``[B, D]`` (zero for a row that found no decrease, or not
+    searched)."""
     longest = direction.abs().amax(1).clamp(min=1e-30)  # [B]
     step = torch.clamp(MAX_STEP / longest, max=1.0)  # [B]
     slope = (gradient * direction).sum(1)  # [B], < 0
-    pending = torch.ones_like(cost, dtype=torch.bool)
+    pending = rows.clone()
     new_z, new_cost, new_gradient = z.clone(), cost.clone(), gradient.clone()
     for _ in range(TRIALS):
         trial = z + step[:, None] * direction
@@ -395,6 +522,7 @@ class Rollout:
     """B agents stepped through K actions: energies, the penalised cost's parts, outcomes."""
 
     actions: torch.Tensor  # [B, K, 2] the actions rolled out
+    path: torch.Tensor  # [B, K, 2] the positions after step k + 1
     energy: torch.Tensor  # [B, K] E_propel after step k + 1
     cost_energy: torch.Tensor  # [B] E_propel at each agent's horizon (differentiable)
     goal_gap: torch.Tensor  # [B] (|x_K - goal| - (1 - margin) delta_0) / delta_0, <= 0 to meet
@@ -424,18 +552,13 @@ def shoot(
     """Roll the B agents of ``env`` through ``actions`` ``[B, K, 2]``, differentiably in the
     actions, with the environment's own kinematics (:func:`integrate`, its scheme and
     sub-steps; ``tests/test_least_energy.py`` holds the positions equal to the bit), and the
-    constraints of arriving at step ``horizon[b]`` in units of delta_0: the miss of the goal,
-    ``|x_K - goal| / delta_0 - (1 - margin)``, and the distances past the walls of the domain
-    shrunk by ``margin delta_0`` at steps 1..K (each <= 0 to hold)."""
+    constraints of arriving at step ``horizon[b]`` (:func:`goal_and_walls`)."""
     task = env.task
-    radius = task.arrival_radius
-    inset = margin * radius
     state = env.release_state()
     pos, goal = state["position"], state["goal"]  # [B, 2]
     offset, t = state["flow_time_offset"], state["time"]  # [B, 1]: flow time offset + t
     u_propel = task.propel_max * actions.clamp(-1.0, 1.0)  # [B, K, 2]
-    # E_propel after each step [B, K]
-    energy_k = (task.dt * (0.5 * u_propel.square().sum(-1))).cumsum(1)
+    energy_k = propulsion_energy(task, u_propel)  # [B, K]
     positions, crossings = [], []
     for k in range(actions.shape[1]):
         pos, _, crossed = integrate(  # dx/dt = u_fluid + u_propel over dt, as the agent moves
@@ -452,23 +575,103 @@ def shoot(
         positions.append(pos)
         crossings.append(crossed)
     path = torch.stack(positions, 1)  # [B, K, 2]
-    walls = torch.cat([inset - path, path - (env.domain - inset)], -1) / radius  # [B, K, 4]
-    counted = torch.arange(1, path.shape[1] + 1, device=path.device)[None] <= horizon[:, None]
-    at_horizon = path.gather(1, (horizon - 1)[:, None, None].expand(-1, 1, 2))[:, 0]  # [B, 2]
-    distance = (path.detach() - goal[:, None]).norm(dim=-1)  # [B, K]
+    goal_gap, wall_gap = goal_and_walls(env, path, goal, horizon, margin)
     detached = path.detach()
+    distance = (detached - goal[:, None]).norm(dim=-1)  # [B, K]
     left = ~env.flow.inside(detached.reshape(-1, 2)).view(detached.shape[:2])
     left |= torch.stack(crossings, 1)  # a wall crossed within a step, as the environment judges
     return Rollout(
         actions=actions.detach(),
+        path=detached,
         energy=energy_k.detach(),
         cost_energy=energy_k.gather(1, (horizon - 1)[:, None])[:, 0],
-        goal_gap=((at_horizon - goal).norm(dim=-1) - (1 - margin) * radius) / radius,
-        wall_gap=torch.where(counted[..., None], walls, -1.0),
+        goal_gap=goal_gap,
+        wall_gap=wall_gap,
         distance=distance,
         left=left,
-        radius=radius,
+        radius=task.arrival_radius,
     )
+
+
+@dataclass
+class Collocation:
+    """The cost's parts of B agents at the collocation's unknowns (all differentiable)."""
+
+    cost_energy: torch.Tensor  # [B] E_propel at each agent's horizon
+    goal_gap: torch.Tensor  # [B] as Rollout.goal_gap, of the unknown position x_horizon
+    wall_gap: torch.Tensor  # [B, K, 4] as Rollout.wall_gap, of the unknown positions
+    defect: torch.Tensor  # [B, K, 2] x_{k+1} - step(x_k) / (propel_max dt); 0 past the horizon
+
+
+def collocate(
+    env: MigrationEnv,
+    release: Mapping[str, torch.Tensor],
+    actions: torch.Tensor,
+    increments: torch.Tensor,
+    horizon: torch.Tensor,
+    margin: float,
+) -> Collocation:
+    """The collocation's terms of the B agents of ``env``, released as ``release``
+    (:meth:`MigrationEnv.release_state`), at the actions ``[B, K, 2]`` in [-1, 1] and the
+    increments ``[B, K, 2]`` of the positions in units of :func:`step_length`: the energy, the
+    constraints of arriving at step ``horizon[b]`` (:func:`goal_and_walls`) and the defects of
+    the environment's own step (:func:`integrate`), all K steps as one batch of B K agents."""
+    task = env.task
+    batch, steps, _ = actions.shape
+    start, goal = release["position"], release["goal"]  # [B, 2]
+    path = start[:, None] + step_length(task) * increments.cumsum(1)  # [B, K, 2]: x_1 .. x_K
+    before = torch.cat([start[:, None], path[:, :-1]], 1)  # [B, K, 2]: x_0 .. x_{K-1}
+    # the flow time of each step's start [B, K]: release offset + the agent's clock
+    k = torch.arange(steps, device=actions.device)
+    flow_time = release["flow_time_offset"] + (release["time"] + task.dt * k)
+    u_propel = task.propel_max * actions  # [B, K, 2]
+    after, _, _ = integrate(  # every step at once: B K agents, each through its own interval
+        lambda x, flow_t: env.flow.velocity(x, flow_t.squeeze(-1)),
+        env.flow.inside,
+        before.reshape(-1, 2),
+        flow_time.reshape(-1, 1),
+        u_propel.reshape(-1, 2),
+        task.dt,
+        task.integrator,
+        task.substeps,
+    )
+    defect = (path - after.view(batch, steps, 2)) / step_length(task)  # [B, K, 2]
+    counted = k[None] < horizon[:, None]  # [B, K]: the steps up to each agent's horizon
+    goal_gap, wall_gap = goal_and_walls(env, path, goal, horizon, margin)
+    energy_k = propulsion_energy(task, u_propel)  # [B, K]
+    return Collocation(
+        cost_energy=energy_k.gather(1, (horizon - 1)[:, None])[:, 0],
+        goal_gap=goal_gap,
+        wall_gap=wall_gap,
+        defect=torch.where(counted[..., None], defect, 0.0),
+    )
+
+
+def step_length(task: TaskParams) -> float:
+    """The collocation's unit of length: one step of full propulsion, ``propel_max dt``."""
+    return task.propel_max * task.dt
+
+
+def propulsion_energy(task: TaskParams, u_propel: torch.Tensor) -> torch.Tensor:
+    """E_propel ``[B, K]`` after each step of ``u_propel`` ``[B, K, 2]`` held over dt."""
+    return (task.dt * (0.5 * u_propel.square().sum(-1))).cumsum(1)
+
+
+def goal_and_walls(
+    env: MigrationEnv, path: torch.Tensor, goal: torch.Tensor, horizon: torch.Tensor, margin: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The constraints of the positions ``path`` ``[B, K, 2]`` after steps 1..K arriving at
+    the ``goal`` ``[B, 2]`` at step ``horizon[b]``, in units of delta_0: the miss of the goal
+    ``[B]``, ``|x_horizon - goal| / delta_0 - (1 - margin)``, and the distances past the walls
+    of the domain shrunk by ``margin delta_0`` ``[B, K, 4]`` at steps 1..horizon (-1 after it),
+    each <= 0 to hold."""
+    radius = env.task.arrival_radius
+    inset = margin * radius
+    walls = torch.cat([inset - path, path - (env.domain - inset)], -1) / radius  # [B, K, 4]
+    counted = torch.arange(1, path.shape[1] + 1, device=path.device)[None] <= horizon[:, None]
+    at_horizon = path.gather(1, (horizon - 1)[:, None, None].expand(-1, 1, 2))[:, 0]  # [B, 2]
+    goal_gap = ((at_horizon - goal).norm(dim=-1) - (1 - margin) * radius) / radius
+    return goal_gap, torch.where(counted[..., None], walls, -1.0)
 
 
 def trajectories(env: MigrationEnv, result: ShootingResult) -> list[Trajectory | None]:

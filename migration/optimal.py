@@ -4,9 +4,9 @@ For every test episode the policy arrived in (the held-out test set of :mod:`mig
 as ``python -m migration.evaluate`` scores it), the least propulsion energy of any control from
 the same start, at the same flow time (a recorded flow: the same recording, each release at its
 own flow time), arriving by the same step, with the agent's own bound and time step and the
-domain as a constraint (:mod:`migration.least_energy`: direct shooting through the
-differentiable flow, many initial guesses as one batch: the naive agent's control, the policy's
-own actions and random ones). It adds to ``eval/metrics.json`` (atomically):
+domain as a constraint (:mod:`migration.least_energy`: collocation, then direct shooting,
+through the differentiable flow, many initial guesses as one batch: the naive agent's control,
+the policy's own actions and random ones). It adds to ``eval/metrics.json`` (atomically):
 
 - ``E_propel_optimal``: the mean least energy over the episodes that arrived (as
   ``E_propel_smart``); ``optimality_gap``: the median of E_smart / E_optimal over them, with
@@ -136,12 +136,13 @@ def bar(settings: ShootingSettings, title: str, progress: bool):
     """A progress callback over the optimiser's iterations (tqdm), or None."""
     if not progress:
         return None
-    line = tqdm(total=settings.iterations, desc=title)
+    total = settings.iterations + settings.polish  # the collocation's, then the polish's
+    line = tqdm(total=total, desc=title)
 
     def report(i: int, record: dict[str, float]) -> None:
         line.update(1)
         line.set_postfix(feasible=f"{record['feasible_share']:.2f}", penalty=record["penalty"])
-        if i == settings.iterations - 1:
+        if i == total - 1:
             line.close()
 
     return report
@@ -357,7 +358,8 @@ def figure_energy_time(curve: dict[str, Any]):
     pairs = [(t, e) for t, e in zip(curve["T"], curve["E_optimal"], strict=True) if e is not None]
     if pairs:
         ax.plot(*zip(*pairs, strict=True), "o", color="tab:red", label="least energy, arrival at T")
-        by_time = [(t, e) for t, e in zip(curve["T"], curve["E_optimal_by_T"], strict=True) if e]
+        running = zip(curve["T"], curve["E_optimal_by_T"], strict=True)
+        by_time = [(t, e) for t, e in running if e is not None]  # an energy of 0 is one found
         ax.step(*zip(*by_time, strict=True), where="post", color="tab:red", label="... by T")
     ax.plot(curve["T"], curve["E_naive"], "--", color="tab:gray", label="naive (unbounded)")
     if "smart" in curve:
@@ -376,7 +378,7 @@ def figure_energy_time(curve: dict[str, Any]):
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m migration.optimal", description=__doc__)
     parser.add_argument("run_dir", help="a training run folder, evaluated (holds eval/)")
-    defaults = ShootingSettings()  # inner: a fifth of the iterations
+    defaults = ShootingSettings()  # inner: 50 iterations, at most half of them
     parser.add_argument(
         "--restarts",
         type=int_in(2, 4096),
@@ -388,7 +390,13 @@ def main(argv: list[str] | None = None) -> None:
         "--iterations",
         type=int_in(1, 100_000),
         default=defaults.iterations,
-        help=f"L-BFGS iterations (default {defaults.iterations})",
+        help=f"L-BFGS iterations of the collocation (default {defaults.iterations})",
+    )
+    parser.add_argument(
+        "--polish",
+        type=int_in(0, 100_000),
+        default=defaults.polish,
+        help=f"L-BFGS iterations of direct shooting after it (default {defaults.polish})",
     )
     parser.add_argument(
         "--curve-points",
@@ -401,7 +409,9 @@ def main(argv: list[str] | None = None) -> None:
         "--checkpoint", choices=CHECKPOINTS, help="default: the policy training ended on"
     )
     args = parser.parse_args(argv)
-    settings = ShootingSettings(restarts=args.restarts, iterations=args.iterations, seed=args.seed)
+    settings = ShootingSettings(
+        restarts=args.restarts, iterations=args.iterations, polish=args.polish, seed=args.seed
+    )
     try:
         added = optimal_run(args.run_dir, settings, args.checkpoint, args.curve_points)
     except (OSError, ValueError, RuntimeError, RunFolderBusy) as error:

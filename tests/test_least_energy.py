@@ -1,10 +1,9 @@
-"""The least energy by direct shooting (migration.least_energy) against known optima, the
-command that adds it to a run (migration.optimal), and the FTLE field (migration.flows.lyapunov)
-of the steady double gyre."""
+"""The least energy by collocation and direct shooting (migration.least_energy) against known
+optima, the command that adds it to a run (migration.optimal), and the FTLE field
+(migration.flows.lyapunov) of the steady double gyre."""
 
 import json
 import math
-import os
 import shutil
 
 import pytest
@@ -15,7 +14,15 @@ from migration.agents.naive import naive_trajectories
 from migration.envs import MigrationEnv, TaskParams
 from migration.flows import DoubleGyre
 from migration.flows.lyapunov import ftle_field
-from migration.least_energy import ShootingSettings, least_energy, naive_guess, released, shoot
+from migration.least_energy import (
+    ShootingSettings,
+    collocate,
+    least_energy,
+    naive_guess,
+    released,
+    shoot,
+    step_length,
+)
 from tests.conftest import run_in_process
 from tests.test_env import UniformFlow
 
@@ -48,6 +55,28 @@ def test_the_rollout_is_the_environments_own_step(integrator, substeps):
         distance = (state["position"] - state["goal"]).norm(dim=-1)
         torch.testing.assert_close(rollout.energy[:, k], state["E_propel"][:, 0])
         assert torch.equal(rollout.distance[:, k], distance)
+
+
+@pytest.mark.parametrize(("integrator", "substeps"), [("euler", 1), ("rk4", 4)])
+def test_the_collocations_defects_vanish_on_the_environments_own_path(integrator, substeps):
+    """The collocation's step is the environment's: zero defects on its path, to float32
+    rounding (of positions of order 1, in units of one step of full propulsion, 0.01)."""
+    task = TaskParams(integrator=integrator, substeps=substeps)
+    env = MigrationEnv(DoubleGyre(), task, num_agents=3)
+    actions = 2 * torch.rand(3, 20, 2, generator=torch.Generator().manual_seed(0)) - 1
+    state = release = env.release_state()
+    path = []
+    for k in range(20):
+        state = env.advance_state(state, actions[:, k])
+        path.append(state["position"])
+    positions = torch.cat([release["position"][:, None], torch.stack(path, 1)], 1)  # [3, 21, 2]
+    increments = positions.diff(dim=1) / step_length(task)
+    terms = collocate(env, release, actions, increments, torch.full((3,), 20), margin=0.0)
+    assert float(terms.defect.abs().max()) < 1e-3
+    # a step off the path is a defect of its size there
+    increments[:, 5, 0] += 0.5
+    moved = collocate(env, release, actions, increments, torch.full((3,), 20), margin=0.0)
+    assert torch.allclose(moved.defect[:, 5, 0], torch.full((3,), 0.5), atol=1e-3)
 
 
 def test_in_a_still_fluid_the_optimum_is_constant_propulsion_along_the_line():
@@ -87,14 +116,10 @@ def test_the_optimum_is_never_above_the_naive_agents_energy():
         assert energy <= float(trajectory["E_propel"][-1])
 
 
-@pytest.mark.skipif(
-    os.environ.get("MIGRATION_SLOW_TESTS") != "1",
-    reason="1.5-5 minutes of optimisation on two cores: MIGRATION_SLOW_TESTS=1 runs it",
-)
 def test_restarts_from_the_naive_control_and_at_random_agree_on_the_default_task():
     env = MigrationEnv(DoubleGyre(), TaskParams(), num_agents=1)  # the paper's task
     steps = torch.tensor([120])  # T = 12, about the trained agents' arrival
-    settings = ShootingSettings(restarts=6, iterations=200)
+    settings = ShootingSettings(restarts=6, iterations=300, polish=10)
     result = least_energy(env, steps, settings, [naive_guess(env, steps)])
     from_naive = float(result.restart_energy[0, 0])
     from_random = float(result.restart_energy[0, 1:].nan_to_num(math.inf).min())
