@@ -12,7 +12,7 @@ overrides: []
 studies:
   double_gyre:  # the paper's task with the defaults: stops at the bar
     seeds: [0, 1, 2, 3, 4]
-    optimal: [--restarts, "8", --iterations, "100", --curve-points, "0"]
+    optimal: [--restarts, "8", --curve-points, "0"]
   vary_A:
     seeds: [0, 1, 2]
     overrides: [train.total_frames=120000]
@@ -27,6 +27,6 @@ studies:
     overrides: [train.total_frames=500000]
   rayleigh_benard:  # the paper's task in the recorded flow: stops at the bar
     seeds: [0, 1, 2, 3, 4]
-    optimal: [--restarts, "2", --iterations, "20", --curve-points, "0"]
+    optimal: [--restarts, "4", --curve-points, "0"]
   rb_temperature:  # at its experiment's own budget (conf/experiment/rb_temperature.yaml)
     seeds: [0, 1, 2, 3, 4, 5, 6, 7]

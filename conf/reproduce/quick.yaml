@@ -13,7 +13,7 @@ studies:
   double_gyre:  # the paper's task with the defaults: stops at the bar (conf/flow/double_gyre.yaml)
     seeds: [0, 1]
     overrides: [train.total_frames=150000]
-    optimal: [--restarts, "2", --iterations, "30", --curve-points, "0"]
+    optimal: [--restarts, "2", --curve-points, "0"]
   vary_A:  # a fifth of a default training: the sweeps' rows are a smoke test here
     seeds: [0]
     overrides: [train.total_frames=30000]
@@ -29,7 +29,7 @@ studies:
   rayleigh_benard:  # the paper's task in the recorded flow: stops at the bar
     seeds: [0]
     overrides: [train.total_frames=150000]
-    optimal: [--restarts, "2", --iterations, "10", --curve-points, "0"]
+    optimal: [--restarts, "2", --curve-points, "0"]
   rb_temperature:
     seeds: [0]
     overrides: [train.total_frames=30000]
