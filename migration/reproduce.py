@@ -295,7 +295,10 @@ def estimated_seconds(configs: list[schema.TrainConfig], rates: dict[str, float]
     return sum(c.train.total_frames * rates[c.flow.name] for c in configs)
 
 
-SECONDS_PER_FRAME = {"double_gyre": 2.0e-3, "rayleigh_benard": 3.0e-3}  # one thread, first guess
+# A job's seconds per frame at one thread on a 2-core CPU, its evaluations included (measured:
+# 0.85-1.8e-3 in the double gyre, the default task evaluating more often, 1.2-1.5e-3 in the
+# recorded flow): the estimate until this reproduction's own studies measure it.
+SECONDS_PER_FRAME = {"double_gyre": 1.8e-3, "rayleigh_benard": 1.5e-3}
 
 
 def measured_rate(folder: Path) -> tuple[str, float] | None:
@@ -371,7 +374,7 @@ def reproduce(
         entry["state"] = "ended" if ended else f"stopped (exit status {status})"
         entry["commit"] = commit()
         entry["launcher"] = " ".join(launcher)
-        entry["jobs_at_once"] = parallel
+        entry["jobs_at_once"] = min(parallel, jobs)
         if ended:
             measured = measured_rate(folder / study.name)
             rates.update([measured] if measured else [])

@@ -86,11 +86,17 @@ def frames_to_learn(job: Job) -> float | None:
 
 
 def median_with_interval(values: np.ndarray, digits: int = 3) -> str:
+    """The median of ``values`` and its bootstrap interval, to ``digits`` significant digits
+    (numbers of 10 000 or more as whole numbers)."""
     if len(values) == 0:
         return "no result"
     low, high = bootstrap_ci(values, np.median)
-    text = f"{np.median(values):.{digits}g}"
-    return text if len(values) == 1 else f"{text} [{low:.{digits}g}, {high:.{digits}g}]"
+
+    def number(v: float) -> str:
+        return f"{v:,.0f}".replace(",", " ") if abs(v) >= 10_000 else f"{v:.{digits}g}"
+
+    text = number(float(np.median(values)))
+    return text if len(values) == 1 else f"{text} [{number(low)}, {number(high)}]"
 
 
 def verdict(values: np.ndarray, meets: Callable[[float], bool], rule: str) -> str:
@@ -205,7 +211,7 @@ def claims(studies: dict[str, list[Job]]) -> list[Row]:
             "arrive)",
             "50 000-100 000 time steps (Sec. III, Fig-DG-training: 'more chances to reach the "
             "destination')",
-            dg, frames_to_learn, lambda v: v <= 100_000, "median at most 100 000", digits=4,
+            dg, frames_to_learn, lambda v: v <= 100_000, "median at most 100 000",
         ),
         point_row(
             "Double gyre: optimality gap E_smart / E_optimal (the least energy by the same "
@@ -316,40 +322,44 @@ def temperature_rows(jobs: list[Job]) -> list[Row]:
         print(f"warning: rb_temperature: no difference of the arms ({one_line(error)})")
     returns = [r for r in table if str(r.get("metric", "")).startswith("return")]
     energy = [r for r in table if r.get("metric") == "energy_ratio_median"]
-    if not returns or not energy or None in (returns[-1]["difference"], energy[0]["difference"]):
-        return [
-            Row(claim, paper, "no result", n, "no result")
-            for claim, paper in (
-                ("Temperature observed: training return", paper_training),
-                ("Temperature observed: energy ratio", paper_policy),
-            )
-        ]
-    last = returns[-1]
-
-    def difference(row: dict[str, Any]) -> str:
-        return (
-            f"{row['difference']:+.3g} [{row['ci_low']:+.3g}, {row['ci_high']:+.3g}] "
-            f"(with less without, {row['metric']})"
-        )
-
-    improves = last["ci_low"] > 0
-    unchanged = energy[0]["ci_low"] <= 0 <= energy[0]["ci_high"]
     return [
-        Row(
+        difference_row(
             "Temperature observed: training return",
             paper_training,
-            difference(last),
+            returns[-1] if returns else None,
             n,
-            f"{'reproduced' if improves else 'not reproduced'} (the interval lies above 0)",
+            lambda row: row["ci_low"] > 0,
+            "the interval lies above 0",
         ),
-        Row(
+        difference_row(
             "Temperature observed: energy ratio",
             paper_policy,
-            difference(energy[0]),
+            energy[0] if energy else None,
             n,
-            f"{'reproduced' if unchanged else 'not reproduced'} (the interval holds 0)",
+            lambda row: row["ci_low"] <= 0 <= row["ci_high"],
+            "the interval holds 0",
         ),
     ]
+
+
+def difference_row(
+    claim: str,
+    paper: str,
+    row: dict[str, Any] | None,
+    seeds: int,
+    meets: Callable[[dict[str, Any]], bool],
+    rule: str,
+) -> Row:
+    """A claim on the difference of the two arms (a row of ``arm_differences``)."""
+    if row is None or row["difference"] is None:
+        return Row(claim, paper, "no result", seeds, "no result")
+    ours = (
+        f"{row['difference']:+.3g} [{row['ci_low']:+.3g}, {row['ci_high']:+.3g}] "
+        f"(with less without, {row['metric']})"
+    )
+    return Row(
+        claim, paper, ours, seeds, f"{'reproduced' if meets(row) else 'not reproduced'} ({rule})"
+    )
 
 
 # ------------------------------------------------------------------------------ the figures
@@ -475,7 +485,10 @@ def write_report(
         "each job's median over its test episodes, then the median over the seeds with its "
         f"{int(100 * CONFIDENCE)} % percentile bootstrap interval ({BOOTSTRAP_SAMPLES} "
         "resamples of the seeds; none for one seed). A verdict applies the rule in its "
-        f"parentheses to that median. A swept value {ROUTE_RULE}.\n",
+        "parentheses to that median; the temperature rows give the difference of the arms' "
+        "means over their seeds (with the temperature observed less without) and its interval "
+        f"(each arm resampled within itself), and judge the interval. A swept value "
+        f"{ROUTE_RULE}.\n",
         "## Claims\n",
         markdown_table(rows),
         "\n## Not reproduced\n",

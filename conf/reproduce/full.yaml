@@ -2,10 +2,10 @@
 # seeds or more (five for the default tasks, eight per arm of the temperature study), in budgets
 # that fit about four hours of a 2-core CPU with hydra/launcher=joblib (the recorded convection
 # flow cached). Its report is docs/reproduction.md. The fields: conf/reproduce/quick.yaml.
-# The sweeps train 120 000 frames a job, about where the default task meets its bar (seed 0 at
+# The sweeps train 200 000 frames a job, past where the default task meets its bar (seed 0 at
 # 112 640 frames, seed 4 at 225 280) and the paper's training returns plateau (Fig-DG-training:
-# "for timesteps larger than 100 000"): short of the sweeps' own 600 000, which 57 jobs of
-# would take some 16 hours here. The least-energy bound is of each test episode; its
+# "for timesteps larger than 100 000"): a third of the sweeps' own 600 000, which 57 jobs of
+# would take some 8 hours here. The least-energy bound is of each test episode; its
 # energy-time curve (python -m migration.optimal's default) is left to docs/optimal.md.
 description: "full (paper-scale, 3-8 seeds a study)"
 overrides: []
@@ -15,13 +15,13 @@ studies:
     optimal: [--restarts, "8", --curve-points, "0"]
   vary_A:
     seeds: [0, 1, 2]
-    overrides: [train.total_frames=120000]
+    overrides: [train.total_frames=200000]
   vary_epsilon:
     seeds: [0, 1, 2]
-    overrides: [train.total_frames=120000]
+    overrides: [train.total_frames=200000]
   vary_omega:
     seeds: [0, 1, 2]
-    overrides: [train.total_frames=120000]
+    overrides: [train.total_frames=200000]
   random_pairs:
     seeds: [0, 1, 2]
     overrides: [train.total_frames=500000]
