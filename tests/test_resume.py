@@ -225,3 +225,25 @@ def test_a_non_finite_loss_stops_training_and_keeps_the_last_good_checkpoint(tmp
     last = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
     assert 0 < last["progress"]["updates"] <= 40
     assert all(torch.isfinite(v).all() for v in last["actor"].values())
+
+
+def test_a_sweep_run_again_keeps_finished_jobs_and_continues_the_others(tmp_path):
+    sweep = tmp_path / "sweep"
+    tiny = [*TINY_TRAIN, "train.total_frames=1024", "eval.figures=false"]
+    first = run_in_process("migration.train", "-m", *tiny, "seed=0,1", f"hydra.sweep.dir={sweep}")
+    assert first.returncode == 0, first.stderr[-2000:]
+    kept = (sweep / "0" / "eval" / "metrics.json").stat().st_mtime_ns
+    config = (sweep / "0" / ".hydra" / "overrides.yaml").read_text()
+    before = evaluation_columns(sweep / "1", "frames", "return")
+    (sweep / "1" / "eval" / "metrics.json").unlink()  # as if stopped after its checkpoint
+    again = [*tiny[:-2], "train.total_frames=2048", "eval.figures=false", "seed=0,1"]
+    second = run_in_process(
+        "migration.train", "-m", *again, f"hydra.sweep.dir={sweep}", "resume_jobs=true"
+    )
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert "job " in second.stdout and "is finished: its run is kept" in second.stdout
+    assert (sweep / "0" / "eval" / "metrics.json").stat().st_mtime_ns == kept
+    assert (sweep / "0" / ".hydra" / "overrides.yaml").read_text() == config  # as it started
+    after = evaluation_columns(sweep / "1", "frames", "return")
+    assert after[: len(before)] == before and int(after[-1]["frames"]) == 2048  # continued
+    assert (sweep / "1" / "eval" / "metrics.json").is_file()
