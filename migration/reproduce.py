@@ -349,7 +349,7 @@ def reproduce(
             measured = measured_rate(folder / study.name)
             rates.update([measured] if measured else [])
     for i, study in enumerate(STUDIES):
-        entry = state["studies"].setdefault(study.name, {"seconds": 0.0})
+        entry = state["studies"].get(study.name, {})
         left = sum(
             estimated_seconds(configs[s.name], rates)
             for s in STUDIES[i:]
@@ -361,6 +361,7 @@ def reproduce(
         if only and study.name not in only:
             print(f"[{i + 1}/{len(STUDIES)}] {study.name}: not run now (studies={','.join(only)})")
             continue
+        entry = state["studies"].setdefault(study.name, {"seconds": 0.0})
         jobs = len(configs[study.name])
         print(
             f"[{i + 1}/{len(STUDIES)}] {study.name}: {jobs} jobs; at most "

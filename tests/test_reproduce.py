@@ -7,7 +7,7 @@ import json
 import pytest
 import yaml
 
-from migration.reproduce import STUDIES, read_tier, slurm_parameters
+from migration.reproduce import read_tier, slurm_parameters
 from tests.cases.test_rayleigh_benard_case import TINY_RECORDING, TINY_TASK
 from tests.conftest import TINY_TRAIN, run_in_process
 
@@ -56,26 +56,31 @@ def tiny_tier(path, recordings):
     return path
 
 
-@pytest.fixture(scope="module")
-def reproduction(tmp_path_factory, tiny_recordings):
-    """A tiny reproduction with a job whose checkpoint is damaged, run twice."""
-    root = tmp_path_factory.mktemp("reproduce")
-    tier = tiny_tier(root / "tiny.yaml", tiny_recordings)
-    folder = root / "reproduction"
+# The studies the tiny reproduction runs: the default task's claims, a sweep (with a failed
+# job) and the two-arm study in the recorded flow; the others' rows must read "no result".
+RUN = ("double_gyre", "vary_A", "rb_temperature")
+
+
+def test_a_reproduction_reports_every_claim_records_a_failure_and_reuses_its_studies(
+    tmp_path, tiny_recordings
+):
+    """One tiny reproduction, run twice (one test, so that the workers do not each run it)."""
+    tier = tiny_tier(tmp_path / "tiny.yaml", tiny_recordings)
+    folder = tmp_path / "reproduction"
     damaged = folder / "vary_A" / "1" / "checkpoints"
     damaged.mkdir(parents=True)
     (damaged / "last.pt").write_bytes(b"not a checkpoint")
-    arguments = [f"tier={tier}", f"folder={folder}", "hydra/launcher=basic"]
+    arguments = [
+        f"tier={tier}",
+        f"folder={folder}",
+        "hydra/launcher=basic",
+        f"studies={','.join(RUN)}",
+    ]
     first = run_in_process("migration.reproduce", *arguments)
     assert first.returncode == 0, first.stderr[-3000:]
     finished = {p: p.stat().st_mtime_ns for p in folder.glob("*/*/eval/metrics.json")}
-    second = run_in_process("migration.reproduce", *arguments)
-    assert second.returncode == 0, second.stderr[-3000:]
-    return folder, first, second, finished
 
-
-def test_the_report_has_a_row_per_claim_with_a_verdict(reproduction):
-    folder, *_ = reproduction
+    # a row per claim, each with a verdict; the studies not run have no result
     report = (folder / "report.md").read_text()
     rows = [line for line in report.splitlines() if line.startswith("| ")][1:]
     for claim in CLAIMS:
@@ -83,37 +88,34 @@ def test_the_report_has_a_row_per_claim_with_a_verdict(reproduction):
         assert len(matching) == 1, claim
         verdict = matching[0].rstrip(" |").rsplit("|", 1)[1].strip()
         assert verdict.startswith(("reproduced", "not reproduced", "not comparable", "no result"))
+        if claim.startswith(("Sweep over ε", "Random", "Rayleigh–Bénard")):
+            assert verdict == "no result", claim
     assert "Tier **tiny**" in report
     for name in ("Fig-DG-variousA", "Fig-RB-training_withT"):  # the sweeps' own figures
         assert f"![{name}](figures/{name}.png)" in report
         assert (folder / "figures" / f"{name}.png").is_file()
 
-
-def test_every_study_ran_through_its_experiment(reproduction):
-    folder, *_ = reproduction
-    for study in STUDIES:
-        assert (folder / study.name / "summary.csv").is_file(), study.name
+    # each study through its experiment, summarised
+    for name in RUN:
+        assert (folder / name / "summary.csv").is_file(), name
     overrides = (folder / "rb_temperature" / "1" / ".hydra" / "overrides.yaml").read_text()
     assert "+experiment=rb_temperature" in overrides
     assert "env.observe_temperature=true" in overrides.lower()
     state = json.loads((folder / "reproduce.json").read_text())
-    assert state["tier"] == "tiny" and set(state["studies"]) == {s.name for s in STUDIES}
+    assert state["tier"] == "tiny" and set(state["studies"]) == set(RUN)
 
-
-def test_a_failed_job_is_reported_as_failed_and_the_sweep_goes_on(reproduction):
-    folder, *_ = reproduction
+    # the job with a damaged checkpoint failed, and its sweep went on
     assert (folder / "vary_A" / "1" / "failed.json").is_file()
     assert (folder / "vary_A" / "0" / "eval" / "metrics.json").is_file()
-    report = (folder / "report.md").read_text()
     assert "**vary_A**: 2 jobs, 1 finished, 1 failed" in report
     assert "job 1 failed: " in report
 
-
-def test_a_second_invocation_reuses_the_studies_that_ended(reproduction):
-    folder, first, second, finished = reproduction
-    assert len(finished) == 8  # every job but the failed one
+    # a second invocation reuses every study that ended and touches none of its jobs
+    second = run_in_process("migration.reproduce", *arguments)
+    assert second.returncode == 0, second.stderr[-3000:]
+    assert len(finished) == 4  # every job run but the failed one
     assert {p: p.stat().st_mtime_ns for p in finished} == finished
-    assert second.stdout.count("ended before, reused") == len(STUDIES)
+    assert second.stdout.count("ended before, reused") == len(RUN)
     assert "ended before" not in first.stdout
 
 
