@@ -195,12 +195,14 @@ def composed(overrides: list[str], hydra: bool = False):
     return compose("train", overrides=overrides, return_hydra_config=hydra)
 
 
-def checked_jobs(tier: Tier) -> dict[str, list[schema.TrainConfig]]:
-    """Every job of every study composed and validated, before any work: the first job that is
+def checked_jobs(
+    tier: Tier, studies: tuple[Study, ...] = STUDIES
+) -> dict[str, list[schema.TrainConfig]]:
+    """Every job of ``studies`` composed and validated, before any work: the first job that is
     not a valid run is a :class:`ConfigError` naming the study, the job and the field."""
     schema.register()
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return {study.name: study_configs(study, tier) for study in STUDIES}
+        return {study.name: study_configs(study, tier) for study in studies}
 
 
 def study_configs(study: Study, tier: Tier) -> list[schema.TrainConfig]:
@@ -333,15 +335,21 @@ def reproduce(
     only: list[str] | None = None,
 ) -> Path:
     """Run every study not yet ended into ``folder`` (of ``only``, where given), then write the
-    report; its path."""
-    configs = checked_jobs(tier)
-    folder.mkdir(parents=True, exist_ok=True)
-    state = read_state(folder)
+    report; its path. The jobs of the studies to run are checked before any of them starts."""
+    state = read_state(folder) if folder.is_dir() else {}
     if state.get("tier", tier.name) != tier.name:
         raise ConfigError(f"folder={folder} is not allowed: it holds tier {state['tier']!r}")
     state.setdefault("tier", tier.name)
     state.setdefault("description", tier.description)
     state.setdefault("studies", {})
+
+    def reused(study: Study) -> bool:
+        ended = state["studies"].get(study.name, {}).get("state") == "ended"
+        return ended and study_ended(folder / study.name)
+
+    to_run = tuple(s for s in STUDIES if not reused(s) and (not only or s.name in only))
+    configs = checked_jobs(tier, to_run)
+    folder.mkdir(parents=True, exist_ok=True)
     rates = dict(SECONDS_PER_FRAME)
     parallel = parallel_jobs(launcher)
     for study in STUDIES:
@@ -349,19 +357,14 @@ def reproduce(
             measured = measured_rate(folder / study.name)
             rates.update([measured] if measured else [])
     for i, study in enumerate(STUDIES):
-        entry = state["studies"].get(study.name, {})
-        left = sum(
-            estimated_seconds(configs[s.name], rates)
-            for s in STUDIES[i:]
-            if not study_ended(folder / s.name)
-        )
-        if study_ended(folder / study.name) and entry.get("state") == "ended":
+        if reused(study):
             print(f"[{i + 1}/{len(STUDIES)}] {study.name}: ended before, reused")
             continue
-        if only and study.name not in only:
+        if study not in to_run:
             print(f"[{i + 1}/{len(STUDIES)}] {study.name}: not run now (studies={','.join(only)})")
             continue
         entry = state["studies"].setdefault(study.name, {"seconds": 0.0})
+        left = sum(estimated_seconds(configs[s.name], rates) for s in to_run[to_run.index(study) :])
         jobs = len(configs[study.name])
         print(
             f"[{i + 1}/{len(STUDIES)}] {study.name}: {jobs} jobs; at most "

@@ -56,9 +56,9 @@ def tiny_tier(path, recordings):
     return path
 
 
-# The studies the tiny reproduction runs: the default task's claims, a sweep (with a failed
-# job) and the two-arm study in the recorded flow; the others' rows must read "no result".
-RUN = ("double_gyre", "vary_A", "rb_temperature")
+# The studies the tiny reproduction runs: a sweep (with a failed job) and the two-arm study in
+# the recorded flow; the others' rows must read "no result" (every study runs the same way).
+RUN = ("vary_A", "rb_temperature")
 
 
 def test_a_reproduction_reports_every_claim_records_a_failure_and_reuses_its_studies(
@@ -88,7 +88,7 @@ def test_a_reproduction_reports_every_claim_records_a_failure_and_reuses_its_stu
         assert len(matching) == 1, claim
         verdict = matching[0].rstrip(" |").rsplit("|", 1)[1].strip()
         assert verdict.startswith(("reproduced", "not reproduced", "not comparable", "no result"))
-        if claim.startswith(("Sweep over ε", "Random", "Rayleigh–Bénard")):
+        if claim.startswith(("Double gyre", "Sweep over ε", "Random", "Rayleigh–Bénard")):
             assert verdict == "no result", claim
     assert "Tier **tiny**" in report
     for name in ("Fig-DG-variousA", "Fig-RB-training_withT"):  # the sweeps' own figures
@@ -113,7 +113,7 @@ def test_a_reproduction_reports_every_claim_records_a_failure_and_reuses_its_stu
     # a second invocation reuses every study that ended and touches none of its jobs
     second = run_in_process("migration.reproduce", *arguments)
     assert second.returncode == 0, second.stderr[-3000:]
-    assert len(finished) == 4  # every job run but the failed one
+    assert len(finished) == 3  # every job run but the failed one
     assert {p: p.stat().st_mtime_ns for p in finished} == finished
     assert second.stdout.count("ended before, reused") == len(RUN)
     assert "ended before" not in first.stdout
