@@ -19,9 +19,15 @@ def threads_per_job(launcher: DictConfig) -> str:
         return str(launcher.cpus_per_task)
     if "submitit" in str(launcher.get("_target_", "")):
         return "1"
-    jobs = launcher.get("n_jobs") or 1
-    jobs = cpus + 1 + jobs if jobs < 0 else jobs
-    return str(max(cpus // max(jobs, 1), 1))
+    jobs = jobs_at_once(launcher.get("n_jobs") or 1)
+    return str(max(cpus // jobs, 1))
+
+
+def jobs_at_once(n_jobs: int) -> int:
+    """The jobs joblib runs at once for its ``n_jobs`` here (negative: all CPUs but
+    ``-1 - n_jobs``, as joblib counts), at least 1."""
+    cpus = len(os.sched_getaffinity(0))
+    return max(cpus + 1 + n_jobs if n_jobs < 0 else n_jobs, 1)
 
 
 def idle_cores() -> int:

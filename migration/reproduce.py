@@ -58,6 +58,7 @@ from omegaconf.errors import OmegaConfBaseException
 from migration import schema
 from migration.atomic import write_json_atomic
 from migration.checks import ConfigError, DamagedFileError, one_line
+from migration.machine import jobs_at_once
 from migration.reproduce_report import write_report
 from migration.run_folder import RunFolder
 from migration.summarize import job_row, read_sweep, summarize
@@ -316,15 +317,12 @@ def measured_rate(folder: Path) -> tuple[str, float] | None:
 
 
 def parallel_jobs(launcher: list[str]) -> int:
-    """How many jobs a launcher runs at once here (joblib's ``n_jobs``; 1 otherwise)."""
+    """How many jobs a launcher runs at once here (joblib's ``n_jobs``, -1 by default; 1 for
+    the others)."""
     if not any(o.startswith("hydra/launcher=joblib") for o in launcher):
         return 1
-    n_jobs = next(
-        (o.split("=", 1)[1] for o in launcher if o.startswith("hydra.launcher.n_jobs")), "-1"
-    )
-    cpus = len(os.sched_getaffinity(0))
-    jobs = int(n_jobs)
-    return max(1, cpus + 1 + jobs if jobs < 0 else jobs)
+    n_jobs = [o.split("=", 1)[1] for o in launcher if o.startswith("hydra.launcher.n_jobs=")]
+    return jobs_at_once(int(n_jobs[-1]) if n_jobs else -1)
 
 
 def reproduce(
