@@ -4,6 +4,7 @@ its memory, and the C++ compiler ``torch.compile`` needs on the CPU."""
 from __future__ import annotations
 
 import os
+import platform
 
 from omegaconf import DictConfig
 
@@ -46,6 +47,18 @@ def cpp_compiler_found() -> bool:
     except Exception:  # InvalidCxxCompiler, or a platform's own check
         return False
     return True
+
+
+def cpu_model() -> str:
+    """The CPU's model name (Linux's ``/proc/cpuinfo``), else what ``platform`` says."""
+    try:
+        with open("/proc/cpuinfo") as cpuinfo:
+            for line in cpuinfo:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def physical_memory_bytes() -> int:

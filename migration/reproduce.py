@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -58,7 +57,7 @@ from omegaconf.errors import OmegaConfBaseException
 from migration import schema
 from migration.atomic import write_json_atomic
 from migration.checks import ConfigError, DamagedFileError, one_line
-from migration.machine import jobs_at_once
+from migration.machine import cpu_model, jobs_at_once, physical_memory_bytes
 from migration.reproduce_report import write_report
 from migration.run_folder import RunFolder
 from migration.summarize import job_row, read_sweep, summarize
@@ -414,16 +413,8 @@ def commit() -> str:
 
 def machine() -> str:
     """This machine in a few words: its CPU, cores and memory."""
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    return f"{model}, {os.cpu_count()} cores, {memory:.0f} GiB, no GPU used"
+    memory = physical_memory_bytes() / 2**30
+    return f"{cpu_model()}, {os.cpu_count()} cores, {memory:.0f} GiB, no GPU used"
 
 
 # ------------------------------------------------------------------------------ on Slurm

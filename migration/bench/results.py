@@ -9,7 +9,6 @@ its date (:func:`provenance`); ``python -m migration.bench report`` reads the li
 from __future__ import annotations
 
 import os
-import platform
 import shlex
 import sys
 import time
@@ -19,6 +18,7 @@ from pathlib import Path
 import torch
 
 from migration.atomic import write_json_atomic
+from migration.machine import cpu_model
 
 MACHINE_PREFIX = "machine/"
 COMMAND_PREFIX = "command/"
@@ -53,15 +53,7 @@ def machine() -> Record:
     vector instructions torch uses on it, the torch version); the value is its usable cores.
     Machines of the same core count run the same code at different speeds, and a compiled
     update rounds by the CPU's vector instructions, so no figure means much without it."""
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as cpuinfo:
-            names = [
-                line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name")
-            ]
-        model = names[0] if names else model
-    except OSError:
-        pass
+    model = cpu_model()
     capability = torch.backends.cpu.get_cpu_capability()
     cores = len(os.sched_getaffinity(0))  # as the training's threads per job count them
     name = f"{MACHINE_PREFIX}{model}, {capability}, torch {torch.__version__}"
