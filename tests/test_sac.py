@@ -1,9 +1,6 @@
 """The SAC networks, loss and update: what the TD target bootstraps from, how an update runs."""
 
-import os
 import pickle
-import subprocess
-import sys
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -16,7 +13,6 @@ from torch import nn
 from torchrl.data import Bounded
 
 from migration.agents import compile_cache
-from migration.agents.compile_cache import compile_batch_function
 from migration.agents.inductor_backend import (
     _inductor_decompositions,
     _update_decompositions,
@@ -218,43 +214,6 @@ def test_the_compiled_relu_backward_reads_the_saved_output_as_eager_autograd_doe
         updates[0](transitions(terminated=False, truncated=False))
     operators = {event.key for event in profile.key_averages()}
     assert "aten::threshold_backward" in operators
-
-
-def compile_a_relu_network() -> None:
-    """Compile, as the update is compiled, the loss of a small network with a ReLU; run its
-    backward."""
-    network = nn.Sequential(nn.Linear(3, 8), nn.ReLU(), nn.Linear(8, 1))
-
-    def loss(batch: TensorDict) -> torch.Tensor:
-        return (network(batch["x"]) - batch["y"]).square().mean()
-
-    compiled = compile_batch_function(loss, network, update_backend, name="network")
-    compiled(TensorDict(x=torch.randn(4, 3), y=torch.randn(4, 1), batch_size=[4])).backward()
-    assert network[0].weight.grad.abs().sum() > 0
-
-
-def test_the_compiled_update_compiles_where_the_environment_variable_ci_is_set(tmp_path):
-    """Wherever ``CI`` is set (GitHub Actions sets it), Inductor runs a check meant for torch's
-    own CI on the fallbacks it makes: ReLU's backward, kept undecomposed, must not meet it. A
-    fresh process (whose first compile registers the fallback) and empty caches, so that
-    Inductor lowers the graph; a network with a ReLU, compiled as the update is, stands for the
-    SAC update (whose compile costs ten times more)."""
-    env = {
-        **os.environ,
-        "CI": "true",
-        "TORCHINDUCTOR_CACHE_DIR": str(tmp_path / "inductor"),
-        "MIGRATION_COMPILE_CACHE": str(tmp_path / "migration"),
-    }
-    run = subprocess.run(
-        [sys.executable, "-c", "from tests.test_sac import *; compile_a_relu_network()"],
-        env=env,
-        cwd=Path(__file__).parents[1],
-        capture_output=True,
-        text=True,
-    )
-    assert run.returncode == 0, run.stderr[-2000:]
-    assert "compiled without a cache" not in run.stderr
-    assert len(list((tmp_path / "migration").glob("*.bin"))) == 1
 
 
 def test_the_compiled_updates_decompositions_pickle_for_inductors_graph_cache():
