@@ -371,9 +371,9 @@ def _sweep_panel(ax, rows, groups, keys, values, column, statistic, ylabel, labe
             np.array([g[f"{statistic}{end}"] for g, h in zip(groups, has, strict=True) if h])
             for end in ("", "_ci_low", "_ci_high")
         )
-        ax.errorbar(
-            x[has], mid, yerr=[mid - low, high - mid], fmt="s-", color="tab:blue", capsize=4,
-            label=label,
+        ax.errorbar(  # categories are not joined by lines: nothing lies between them
+            x[has], mid, yerr=[mid - low, high - mid], fmt="s-" if numeric else "s",
+            color="tab:blue", capsize=4, label=label,
         )  # fmt: skip
     if not has.all():  # a value where no job arrived has no value: marked, not dropped
         xs = x[~has]
