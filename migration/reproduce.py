@@ -41,8 +41,10 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import datetime
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -252,11 +254,16 @@ def study_ended(folder: Path) -> bool:
 
 # ------------------------------------------------------------------------------ running
 def run_study(
-    study: Study, tier: Tier, folder: Path, launcher: list[str], budget: StudyBudget
+    study: Study,
+    tier: Tier,
+    folder: Path,
+    launcher: list[str],
+    budget: StudyBudget,
+    tick: Callable[[], None] = lambda: None,
 ) -> int:
     """Run a study's sweep into ``folder/<study>`` (going on with the jobs there), then the
     least-energy bound of each of its finished jobs where the tier asks; the sweep's exit
-    status."""
+    status. ``tick`` is called about once a minute while they run."""
     command = [
         sys.executable,
         "-m",
@@ -267,7 +274,7 @@ def run_study(
         "resume_jobs=true",
         *launcher,
     ]
-    status = finished(subprocess.Popen(command))
+    status = finished(subprocess.Popen(command), tick)
     if status in (-2, 130):
         raise KeyboardInterrupt
     if budget.optimal is not None and (folder / study.name / "multirun.yaml").is_file():
@@ -275,17 +282,24 @@ def run_study(
         for job in jobs:
             if job.ok and "optimality_gap" not in job.metrics:
                 optimal = [sys.executable, "-m", "migration.optimal", str(job.folder)]
-                done = finished(subprocess.Popen([*optimal, *budget.optimal]))
+                done = finished(subprocess.Popen([*optimal, *budget.optimal]), tick)
                 if done in (-2, 130):
                     raise KeyboardInterrupt
     return status
 
 
-def finished(process: subprocess.Popen) -> int:
-    """The exit status of ``process``; on Ctrl-C (which it receives too) it is waited for, so
-    that a training stops at its checkpoint rather than being killed."""
+def finished(
+    process: subprocess.Popen, tick: Callable[[], None] = lambda: None, every: float = 60.0
+) -> int:
+    """The exit status of ``process``, calling ``tick`` every ``every`` seconds while it runs;
+    on Ctrl-C (which it receives too) it is waited for, so that a training stops at its
+    checkpoint rather than being killed."""
     try:
-        return process.wait()
+        while True:
+            try:
+                return process.wait(timeout=every)
+            except subprocess.TimeoutExpired:
+                tick()
     except KeyboardInterrupt:
         process.wait()
         raise
@@ -368,9 +382,13 @@ def reproduce(
             f"{duration(left / parallel)} left for this and the studies after it",
             flush=True,
         )
-        start = time.monotonic()
-        status = run_study(study, tier, folder, launcher, tier.studies[study.name])
-        entry["seconds"] += time.monotonic() - start
+        clock = partial(
+            record_seconds, state, entry, folder, before=entry["seconds"], since=time.monotonic()
+        )
+        try:
+            status = run_study(study, tier, folder, launcher, tier.studies[study.name], clock)
+        finally:
+            clock()
         ended = study_ended(folder / study.name)
         entry["state"] = "ended" if ended else f"stopped (exit status {status})"
         entry["commit"] = commit()
@@ -389,6 +407,16 @@ def reproduce(
     state["machine"] = machine()
     write_json_atomic(folder / STATE, state)
     return write_report(folder, state, [s.name for s in STUDIES], docs)
+
+
+def record_seconds(
+    state: dict[str, Any], entry: dict[str, Any], folder: Path, before: float, since: float
+) -> None:
+    """A study's seconds so far (``before``, of its earlier runs, and those since the monotonic
+    time ``since``) into the state on disk: they survive an interrupt or a kill, and a study
+    continued later adds its own."""
+    entry["seconds"] = before + time.monotonic() - since
+    write_json_atomic(folder / STATE, state)
 
 
 def duration(seconds: float) -> str:

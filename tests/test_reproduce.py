@@ -3,11 +3,15 @@ claim of the paper, a failed job is reported as failed, and a second invocation 
 studies that ended."""
 
 import json
+import subprocess
+import sys
+import time
 
 import pytest
 import yaml
 
-from migration.reproduce import read_tier, slurm_parameters
+from migration import reproduce
+from migration.reproduce import finished, read_tier, slurm_parameters
 from tests.cases.test_rayleigh_benard_case import TINY_RECORDING, TINY_TASK
 from tests.conftest import TINY_TRAIN, run_in_process
 
@@ -147,3 +151,31 @@ def test_on_slurm_the_reproduction_is_one_job_with_the_launchers_parameters():
         "cpus_per_task": 16,
     }
     assert slurm_parameters(["hydra/launcher=submitit_slurm"])["timeout_min"] == 360
+
+
+def test_a_studys_seconds_reach_the_state_on_disk_while_it_runs_and_after_an_interrupt(
+    tmp_path, monkeypatch
+):
+    """A reproduction spans sessions: the seconds of a study stopped by Ctrl-C, or killed, are
+    on disk (a tick a minute while it runs), and its next run adds its own."""
+    ticks = []
+    process = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(0.6)"])
+    assert finished(process, lambda: ticks.append(1), every=0.1) == 0
+    assert len(ticks) >= 3
+
+    def interrupted_study(*args):
+        args[-1]()  # a tick while it runs: the seconds so far
+        assert json.loads((tmp_path / "reproduce.json").read_text())["studies"]["vary_A"]
+        time.sleep(0.2)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(reproduce, "run_study", interrupted_study)
+    monkeypatch.setattr(
+        reproduce, "checked_jobs", lambda tier, studies: {s.name: [] for s in studies}
+    )
+    tier = read_tier("quick")
+    for _ in range(2):
+        with pytest.raises(KeyboardInterrupt):
+            reproduce.reproduce(tier, tmp_path, [], None, ["vary_A"])
+    (entry,) = json.loads((tmp_path / "reproduce.json").read_text())["studies"].values()
+    assert entry["seconds"] >= 0.4  # both runs' 0.2 s, added
