@@ -260,10 +260,12 @@ def run_study(
     launcher: list[str],
     budget: StudyBudget,
     tick: Callable[[], None] = lambda: None,
+    at_once: int = 1,
 ) -> int:
     """Run a study's sweep into ``folder/<study>`` (going on with the jobs there), then the
-    least-energy bound of each of its finished jobs where the tier asks; the sweep's exit
-    status. ``tick`` is called about once a minute while they run."""
+    least-energy bound of each of its finished jobs where the tier asks, ``at_once`` at a time
+    (each at its job's threads); the sweep's exit status. ``tick`` is called about once a
+    minute while they run."""
     command = [
         sys.executable,
         "-m",
@@ -279,12 +281,16 @@ def run_study(
         raise KeyboardInterrupt
     if budget.optimal is not None and (folder / study.name / "multirun.yaml").is_file():
         jobs, _ = read_sweep(folder / study.name)
-        for job in jobs:
-            if job.ok and "optimality_gap" not in job.metrics:
-                optimal = [sys.executable, "-m", "migration.optimal", str(job.folder)]
-                done = finished(subprocess.Popen([*optimal, *budget.optimal]), tick)
-                if done in (-2, 130):
-                    raise KeyboardInterrupt
+        left = [job for job in jobs if job.ok and "optimality_gap" not in job.metrics]
+        for first in range(0, len(left), at_once):
+            running = [
+                subprocess.Popen(
+                    [sys.executable, "-m", "migration.optimal", str(job.folder), *budget.optimal]
+                )
+                for job in left[first : first + at_once]
+            ]
+            if any([finished(process, tick) in (-2, 130) for process in running]):
+                raise KeyboardInterrupt
     return status
 
 
@@ -386,7 +392,8 @@ def reproduce(
             record_seconds, state, entry, folder, before=entry["seconds"], since=time.monotonic()
         )
         try:
-            status = run_study(study, tier, folder, launcher, tier.studies[study.name], clock)
+            budget = tier.studies[study.name]
+            status = run_study(study, tier, folder, launcher, budget, clock, parallel)
         finally:
             clock()
         ended = study_ended(folder / study.name)

@@ -163,8 +163,8 @@ def test_a_studys_seconds_reach_the_state_on_disk_while_it_runs_and_after_an_int
     assert finished(process, lambda: ticks.append(1), every=0.1) == 0
     assert len(ticks) >= 3
 
-    def interrupted_study(*args):
-        args[-1]()  # a tick while it runs: the seconds so far
+    def interrupted_study(study, tier, folder, launcher, budget, tick, at_once):
+        tick()  # as while it runs: the seconds so far
         assert json.loads((tmp_path / "reproduce.json").read_text())["studies"]["vary_A"]
         time.sleep(0.2)
         raise KeyboardInterrupt
