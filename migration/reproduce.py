@@ -369,6 +369,7 @@ def reproduce(
     folder.mkdir(parents=True, exist_ok=True)
     rates = dict(SECONDS_PER_FRAME)
     parallel = parallel_jobs(launcher)
+    code = commit()  # at the start: the code every study of this run runs
     for study in STUDIES:
         if study_ended(folder / study.name):
             measured = measured_rate(folder / study.name)
@@ -398,7 +399,7 @@ def reproduce(
             clock()
         ended = study_ended(folder / study.name)
         entry["state"] = "ended" if ended else f"stopped (exit status {status})"
-        entry["commit"] = commit()
+        entry["commit"] = with_commit(entry.get("commit"), code)
         entry["launcher"] = " ".join(launcher)
         entry["jobs_at_once"] = min(parallel, jobs)
         if ended:
@@ -429,6 +430,13 @@ def record_seconds(
 def duration(seconds: float) -> str:
     minutes = round(seconds / 60)
     return f"{minutes // 60} h {minutes % 60:02d} min" if minutes >= 60 else f"{minutes} min"
+
+
+def with_commit(earlier: str | None, code: str) -> str:
+    """The commits of a study's runs: ``code`` (that of the run now) after the ``earlier`` runs'
+    where they differ (``a, then b``): a study continued under other code names both."""
+    commits = (earlier or "").split(", then ")
+    return ", then ".join(c for c in dict.fromkeys([*commits, code]) if c)
 
 
 def commit() -> str:

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from migration import reproduce
-from migration.reproduce import finished, read_tier, slurm_parameters
+from migration.reproduce import finished, read_tier, slurm_parameters, with_commit
 from tests.cases.test_rayleigh_benard_case import TINY_RECORDING, TINY_TASK
 from tests.conftest import TINY_TRAIN, run_in_process
 
@@ -179,3 +179,10 @@ def test_a_studys_seconds_reach_the_state_on_disk_while_it_runs_and_after_an_int
             reproduce.reproduce(tier, tmp_path, [], None, ["vary_A"])
     (entry,) = json.loads((tmp_path / "reproduce.json").read_text())["studies"].values()
     assert entry["seconds"] >= 0.4  # both runs' 0.2 s, added
+
+
+def test_a_study_continued_under_other_code_names_both_commits():
+    assert with_commit(None, "abc") == "abc"
+    assert with_commit("abc", "abc") == "abc"
+    assert with_commit("abc", "def-dirty") == "abc, then def-dirty"
+    assert with_commit("abc, then def", "def") == "abc, then def"
