@@ -99,11 +99,15 @@ def median_with_interval(values: np.ndarray, digits: int = 3) -> str:
     return text if len(values) == 1 else f"{text} [{number(low)}, {number(high)}]"
 
 
+def judged(met: bool, rule: str) -> str:
+    """A verdict and the rule it applied (``reproduced (rule: …)``)."""
+    return f"{'reproduced' if met else 'not reproduced'} (rule: {rule})"
+
+
 def verdict(values: np.ndarray, meets: Callable[[float], bool], rule: str) -> str:
     if len(values) == 0:
         return "no result"
-    met = meets(float(np.median(values)))
-    return f"{'reproduced' if met else 'not reproduced'} ({rule})"
+    return judged(meets(float(np.median(values))), rule)
 
 
 def point_row(
@@ -117,9 +121,9 @@ def point_row(
 ) -> Row:
     """A claim on one number per seed; ``meets`` None: not comparable, ``rule`` says why."""
     values = per_seed(jobs, value)
-    judged = verdict(values, meets, rule) if meets else f"not comparable ({rule})"
-    judged = "no result" if len(values) == 0 else judged
-    return Row(claim, paper, median_with_interval(values, digits), len(values), judged)
+    text = verdict(values, meets, rule) if meets else f"not comparable ({rule})"
+    text = "no result" if len(values) == 0 else text
+    return Row(claim, paper, median_with_interval(values, digits), len(values), text)
 
 
 # ------------------------------------------------------------------------------ the sweeps
@@ -172,8 +176,7 @@ def sweep_row(
     rule = "every value keeps the route" if expect_kept else "no value keeps the route"
     if missing or not values:
         return Row(claim, paper, "; ".join(parts) or "no result", seeds, "no result")
-    judged = f"{'reproduced' if met else 'not reproduced'} ({rule})"
-    return Row(claim, paper, "; ".join(parts), seeds, judged)
+    return Row(claim, paper, "; ".join(parts), seeds, judged(met, rule))
 
 
 def _close(a: float, b: float) -> bool:
@@ -326,17 +329,19 @@ def temperature_rows(jobs: list[Job]) -> list[Row]:
         difference_row(
             "Temperature observed: training return",
             paper_training,
-            returns[-1] if returns else None,
+            returns,
             n,
-            lambda row: row["ci_low"] > 0,
-            "the interval lies above 0",
+            lambda rows: (
+                any(r["ci_low"] > 0 for r in rows) and all(r["ci_high"] >= 0 for r in rows)
+            ),
+            "an interval lies above 0 and none below, at the fixed frames",
         ),
         difference_row(
             "Temperature observed: energy ratio",
             paper_policy,
-            energy[0] if energy else None,
+            energy,
             n,
-            lambda row: row["ci_low"] <= 0 <= row["ci_high"],
+            lambda rows: all(r["ci_low"] <= 0 <= r["ci_high"] for r in rows),
             "the interval holds 0",
         ),
     ]
@@ -345,21 +350,24 @@ def temperature_rows(jobs: list[Job]) -> list[Row]:
 def difference_row(
     claim: str,
     paper: str,
-    row: dict[str, Any] | None,
+    rows: list[dict[str, Any]],
     seeds: int,
-    meets: Callable[[dict[str, Any]], bool],
+    meets: Callable[[list[dict[str, Any]]], bool],
     rule: str,
 ) -> Row:
-    """A claim on the difference of the two arms (a row of ``arm_differences``)."""
-    if row is None or row["difference"] is None:
+    """A claim on the difference of the two arms, with temperature less without (``rows`` of
+    ``arm_differences``: one metric, or the training return at each of its fixed frames)."""
+    rows = [r for r in rows if r["difference"] is not None]
+    if not rows:
         return Row(claim, paper, "no result", seeds, "no result")
-    ours = (
-        f"{row['difference']:+.3g} [{row['ci_low']:+.3g}, {row['ci_high']:+.3g}] "
-        f"(with less without, {row['metric']})"
-    )
-    return Row(
-        claim, paper, ours, seeds, f"{'reproduced' if meets(row) else 'not reproduced'} ({rule})"
-    )
+
+    def text(row: dict[str, Any]) -> str:
+        at = row["metric"].removeprefix("return_at_").removesuffix("_frames")
+        where = f"at {int(at):,} frames: ".replace(",", " ") if at.isdigit() else ""
+        return f"{where}{row['difference']:+.3g} [{row['ci_low']:+.3g}, {row['ci_high']:+.3g}]"
+
+    ours = "; ".join(text(r) for r in rows) + " (with less without)"
+    return Row(claim, paper, ours, seeds, judged(meets(rows), rule))
 
 
 # ------------------------------------------------------------------------------ the figures
@@ -484,8 +492,8 @@ def write_report(
         "Every number of ours is of the held-out test sets ([evaluation.md](evaluation.md)): "
         "each job's median over its test episodes, then the median over the seeds with its "
         f"{int(100 * CONFIDENCE)} % percentile bootstrap interval ({BOOTSTRAP_SAMPLES} "
-        "resamples of the seeds; none for one seed). A verdict applies the rule in its "
-        "parentheses to that median; the temperature rows give the difference of the arms' "
+        "resamples of the seeds; none for one seed). A verdict names the rule it applied to "
+        "that median; the temperature rows give the difference of the arms' "
         "means over their seeds (with the temperature observed less without) and its interval "
         f"(each arm resampled within itself), and judge the interval. A swept value "
         f"{ROUTE_RULE}.\n",
