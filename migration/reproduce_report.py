@@ -461,6 +461,8 @@ def study_lines(name: str, jobs: list[Job], entry: dict[str, Any]) -> str:
     )
     if entry.get("jobs_at_once"):
         text += f" ({entry['jobs_at_once']} job{'s' * (entry['jobs_at_once'] != 1)} at once)"
+    if entry.get("commit"):
+        text += f", commit {entry['commit']}"
     for job in failed:
         text += f"\n  - job {job.number} failed: {job.note or 'no result'}"
     return text + "\n"
@@ -486,7 +488,8 @@ def write_report(
         f"# Reproduction of {PAPER}\n",
         f"Tier **{state.get('tier')}**: {state.get('description', '')}. Written "
         f"{datetime.now():%Y-%m-%d %H:%M} by `python -m migration.reproduce "
-        f"tier={state.get('tier')}` from commit {', '.join(commits) or 'unknown'} on "
+        f"tier={state.get('tier')}` from commit {', '.join(commits) or 'unknown'} (each "
+        f"study's below) on "
         f"{state.get('machine', 'this machine')}; the studies took {total / 3600:.2f} h of "
         f"wall-clock in all.\n",
         "Every number of ours is of the held-out test sets ([evaluation.md](evaluation.md)): "
