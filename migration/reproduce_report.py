@@ -443,11 +443,14 @@ def small_copy(source: Path, target: Path, limit: int = FIGURE_BYTES) -> None:
 
 
 # ------------------------------------------------------------------------------ the report
-def markdown_table(rows: list[Row]) -> str:
+def markdown_table(rows: list[Row], tier: str) -> str:
+    """The claims' table; a tier other than ``full`` labels every row's seeds with its name,
+    so that no row of a smaller study is quoted as the paper-scale one."""
+    label = "" if tier == "full" else f" (tier {tier})"
     lines = ["| claim | paper | ours: median [95 % CI] over seeds | seeds | verdict |"]
     lines.append("|---|---|---|---|---|")
     for r in rows:
-        lines.append(f"| {r.claim} | {r.paper} | {r.ours} | {r.seeds} | {r.verdict} |")
+        lines.append(f"| {r.claim} | {r.paper} | {r.ours} | {r.seeds}{label} | {r.verdict} |")
     return "\n".join(lines) + "\n"
 
 
@@ -501,7 +504,7 @@ def write_report(
         f"(each arm resampled within itself), and judge the interval. A swept value "
         f"{ROUTE_RULE}.\n",
         "## Claims\n",
-        markdown_table(rows),
+        markdown_table(rows, str(state.get("tier"))),
         "\n## Not reproduced\n",
         "".join(f"- {r.claim}: the paper {r.paper}; ours {r.ours}.\n" for r in missed)
         or "Every comparable claim is reproduced.\n",

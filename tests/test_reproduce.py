@@ -95,6 +95,7 @@ def test_a_reproduction_reports_every_claim_records_a_failure_and_reuses_its_stu
         if claim.startswith(("Double gyre", "Sweep over ε", "Random", "Rayleigh–Bénard")):
             assert verdict == "no result", claim
     assert "Tier **tiny**" in report
+    assert all(row.split(" | ")[3].endswith("(tier tiny)") for row in rows)  # not the full tier
     for name in ("Fig-DG-variousA", "Fig-RB-training_withT"):  # the sweeps' own figures
         assert f"![{name}](figures/{name}.png)" in report
         assert (folder / "figures" / f"{name}.png").is_file()
