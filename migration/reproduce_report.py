@@ -485,14 +485,12 @@ def write_report(
     rows = claims(studies)
     figures = copy_figures(folder, studies, folder / "figures")
     total = sum(e.get("seconds", 0) for e in state.get("studies", {}).values())
-    commits = sorted({e.get("commit", "unknown") for e in state.get("studies", {}).values()})
     missed = [r for r in rows if r.verdict.startswith("not reproduced")]
     text = [
         f"# Reproduction of {PAPER}\n",
         f"Tier **{state.get('tier')}**: {state.get('description', '')}. Written "
         f"{datetime.now():%Y-%m-%d %H:%M} by `python -m migration.reproduce "
-        f"tier={state.get('tier')}` from commit {', '.join(commits) or 'unknown'} (each "
-        f"study's below) on "
+        f"tier={state.get('tier')}` from the commit each study names below, on "
         f"{state.get('machine', 'this machine')}; the studies took {total / 3600:.2f} h of "
         f"wall-clock in all.\n",
         "Every number of ours is of the held-out test sets ([evaluation.md](evaluation.md)): "
