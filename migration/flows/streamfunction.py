@@ -341,9 +341,12 @@ def _simulated_fields(path: Path, cfg: RayleighBenardConfig) -> dict:
         except json.JSONDecodeError as error:
             raise ValueError(f"{observables}: not JSON ({error})") from None
         for name in ("ra", "pr", "aspect_ratio"):
-            if not math.isclose(written.get(name, math.nan), getattr(cfg, name), rel_tol=1e-9):
+            value = written.get(name) if isinstance(written, dict) else None
+            if not isinstance(value, (int, float)) or not math.isclose(
+                value, getattr(cfg, name), rel_tol=1e-9
+            ):
                 raise ValueError(
-                    f"--start-from {path}: its {name}={written.get(name)} is not the "
+                    f"--start-from {path}: its {name}={value} is not the "
                     f"--{name.replace('_', '-')}={getattr(cfg, name):g} asked for"
                 )
     return state

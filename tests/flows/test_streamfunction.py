@@ -141,6 +141,11 @@ def test_the_command_starts_from_a_simulated_fields_file(tmp_path, capsys):
     with pytest.raises(SystemExit):  # the file's Ra is not the one asked for
         main(["--ra", "1e4", *argv[2:]])
     assert "its ra=1000.0 is not the --ra=10000" in capsys.readouterr().err
+    for foreign in ("[]", '{"ra": "1e3", "pr": 0.71, "aspect_ratio": 2.0}'):
+        (tmp_path / "observables.json").write_text(foreign)  # valid JSON, not the metadata
+        with pytest.raises(SystemExit):
+            main(argv)
+        assert "its ra=" in capsys.readouterr().err
     (tmp_path / "observables.json").write_text("{")  # cut short
     with pytest.raises(SystemExit):
         main(argv)
